@@ -1,0 +1,1 @@
+"""pcframework subpackage."""

@@ -1,0 +1,1 @@
+"""Jinja prompt templates shipped with pcframework (installed as pcframework.templates)."""
