@@ -111,7 +111,9 @@ class RewardConfig(_Model):
         if self.preset not in REWARD_PRESETS:
             from pcframework.errors import UnknownNameError
 
-            raise ConfigError(str(UnknownNameError("reward preset", self.preset, list(REWARD_PRESETS))))
+            raise ConfigError(
+                str(UnknownNameError("reward preset", self.preset, list(REWARD_PRESETS)))
+            )
         spec = REWARD_PRESETS[self.preset]
         binning = self.binning if self.binning is not None else spec["binning"]
         bonus = self.bonus if self.bonus is not None else spec["bonus"]

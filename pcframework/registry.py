@@ -104,7 +104,9 @@ def _validate_domain(obj: Any, spec: PluginSpec) -> Domain:
     if callable(domain) and not isinstance(domain, Domain):
         domain = domain()
     if not isinstance(domain, Domain):
-        raise PluginLoadError(f"{spec.where()} is not a pcframework Domain (got {type(domain).__name__})")
+        raise PluginLoadError(
+            f"{spec.where()} is not a pcframework Domain (got {type(domain).__name__})"
+        )
     if not domain.name:
         raise PluginLoadError(f"{spec.where()} has no domain name")
     try:
@@ -113,7 +115,9 @@ def _validate_domain(obj: Any, spec: PluginSpec) -> Domain:
             if not isinstance(task, Task):
                 raise TypeError(f"task {task!r} is not a pcframework Task")
     except Exception as exc:
-        raise PluginLoadError(f"invalid task spec in {spec.where()}: {exc}".splitlines()[0]) from exc
+        raise PluginLoadError(
+            f"invalid task spec in {spec.where()}: {exc}".splitlines()[0]
+        ) from exc
     return domain
 
 

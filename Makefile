@@ -1,0 +1,55 @@
+# pcframework: two commands on a fresh machine with Python 3.11:
+#   make demo   set up .venv and run the main job on the offline default (replay LLM)
+#   make test   set up .venv and run the test suite
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+PIP    := $(PY) -m pip
+PCF    := $(VENV)/bin/pcf
+STAMP  := $(VENV)/.pcf-installed
+
+DEMO_TASK  ?= minigrid/doorkey-8x8
+DEMO_ARGS  ?= --samples 2 --steps 250000 --seeds 3 --episodes 20 --baselines sparse
+
+export LITELLM_LOCAL_MODEL_COST_MAP := True
+export PIP_DISABLE_PIP_VERSION_CHECK := 1
+
+.PHONY: install demo test test-all lint format bench docs clean
+
+$(STAMP): pyproject.toml plugins/minigrid/pyproject.toml plugins/mujoco/pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	# The CPU build of torch first (an unpinned torch pulls a multi-GB CUDA build).
+	$(PIP) install -q "torch==2.13.0"
+	$(PIP) install -q -e ".[dev,docs]" -e plugins/minigrid -e plugins/mujoco
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(PCF) run $(DEMO_TASK) $(DEMO_ARGS)
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+	$(VENV)/bin/mkdocs build --strict -q -d $(VENV)/site
+
+test-all: $(STAMP)
+	$(PY) -m pytest -q -m ""
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+format: $(STAMP)
+	$(VENV)/bin/ruff format .
+	$(VENV)/bin/ruff check --fix .
+
+bench: $(STAMP)
+	$(PY) benchmarks/sandbox_overhead.py
+	$(PY) benchmarks/reward_overhead.py
+	$(PY) benchmarks/snapshot_cost.py
+
+docs: $(STAMP)
+	$(VENV)/bin/mkdocs build --strict -d site
+
+clean:
+	rm -rf $(VENV) build dist site *.egg-info

@@ -1,0 +1,455 @@
+"""The ``pcf`` command line (typer).
+
+User errors (any :class:`pcframework.errors.PcfError`) print one line on
+stderr and exit with code 2.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from pcframework.errors import ConfigError, PcfError, ProgramError
+
+app = typer.Typer(
+    name="pcf",
+    help="pcframework: automated rewards from LLM-generated progress functions.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+ModelOpt = Annotated[
+    str | None, typer.Option("--model", help="litellm model name; 'replay' = stored replies")
+]
+ApiBaseOpt = Annotated[
+    str | None, typer.Option("--api-base", help="base URL of an OpenAI-compatible server")
+]
+SamplesOpt = Annotated[int | None, typer.Option("--samples", help="K, progress programs to sample")]
+StepsOpt = Annotated[int | None, typer.Option("--steps", help="env steps per training")]
+SeedsOpt = Annotated[int | None, typer.Option("--seeds", help="fresh evaluation seeds")]
+SeedOpt = Annotated[int | None, typer.Option("--seed", help="master seed")]
+OutOpt = Annotated[str | None, typer.Option("--out", help="root folder of run directories")]
+ConfigOpt = Annotated[Path | None, typer.Option("--config", help="TOML run config")]
+ExecutorOpt = Annotated[str | None, typer.Option("--executor", help="local | ray")]
+RewardOpt = Annotated[str | None, typer.Option("--reward", help="reward preset")]
+BinningOpt = Annotated[str | None, typer.Option("--binning", help="binning strategy name")]
+BonusOpt = Annotated[str | None, typer.Option("--bonus", help="bonus strategy name")]
+
+
+def _echo_err(msg: str) -> None:
+    typer.echo(f"pcf: error: {msg}", err=True)
+
+
+def _config(
+    config: Path | None,
+    *,
+    task: str | None = None,
+    model: str | None = None,
+    api_base: str | None = None,
+    samples: int | None = None,
+    steps: int | None = None,
+    seeds: int | None = None,
+    seed: int | None = None,
+    out: str | None = None,
+    executor: str | None = None,
+    reward: str | None = None,
+    binning: str | None = None,
+    bonus: str | None = None,
+    **more: Any,
+) -> Any:
+    from pcframework.config import load_config
+
+    overrides = {
+        "task": task,
+        "llm.model": model,
+        "llm.api_base": api_base,
+        "program.samples": samples,
+        "training.steps": steps,
+        "eval.seeds": seeds,
+        "seed": seed,
+        "out": out,
+        "executor": executor,
+        "reward.preset": reward,
+        "reward.binning": binning,
+        "reward.bonus": bonus,
+    }
+    overrides.update(more)
+    return load_config(config, overrides)
+
+
+# -- discovery ----------------------------------------------------------------
+@app.command()
+def domains() -> None:
+    """List installed domains with versions and task counts."""
+    from pcframework.registry import list_domains, plugin_errors
+
+    for name, dom in list_domains().items():
+        typer.echo(f"{name:<16} {dom.version:<10} {len(dom.tasks()):>3} tasks  {dom.description}")
+    for err in plugin_errors():
+        _echo_err(str(err))
+
+
+@app.command()
+def tasks(domain: Annotated[str | None, typer.Argument(help="only this domain")] = None) -> None:
+    """List tasks with their gymnasium env ids."""
+    from pcframework.registry import list_tasks
+
+    for task in list_tasks(domain):
+        typer.echo(f"{task.name:<40} {task.env_id}")
+
+
+@app.command()
+def strategies() -> None:
+    """List registered binning and bonus strategies (third-party ones included)."""
+    from pcframework.registry import BINNING_GROUP, BONUS_GROUP, registry
+
+    for group, title in ((BINNING_GROUP, "binnings"), (BONUS_GROUP, "bonuses")):
+        typer.echo(f"{title}:")
+        for name, cls in registry.strategies(group).items():
+            doc = (cls.__doc__ or "").strip().splitlines()
+            module = cls.__module__
+            typer.echo(f"  {name:<16} {doc[0] if doc else ''}  [{module}]")
+
+
+# -- prompt / generate / check ------------------------------------------------
+@app.command()
+def prompt(
+    task: Annotated[str, typer.Argument(help="DOMAIN/TASK")],
+    kind: Annotated[str, typer.Option(help="progress | reward")] = "progress",
+) -> None:
+    """Print the prompt sent to the LLM for TASK."""
+    from pcframework.prompt import messages_as_text, render_messages
+    from pcframework.registry import domain_of, get_task
+
+    t = get_task(task)
+    typer.echo(messages_as_text(render_messages(t, domain_of(t), kind=kind)))
+
+
+@app.command()
+def generate(
+    task: Annotated[str, typer.Argument(help="DOMAIN/TASK")],
+    model: ModelOpt = None,
+    api_base: ApiBaseOpt = None,
+    samples: SamplesOpt = None,
+    seed: SeedOpt = None,
+    out: OutOpt = None,
+    config: ConfigOpt = None,
+    kind: Annotated[str, typer.Option(help="progress | reward")] = "progress",
+) -> None:
+    """Ask the LLM for K programs, check them, and write them to a run directory."""
+    from pcframework.config import dump_config
+    from pcframework.llm import Ledger, make_client
+    from pcframework.pipeline import collect_probe_states
+    from pcframework.program.synthesize import synthesize
+    from pcframework.registry import domain_of, get_task
+    from pcframework.runs import RunDir, write_text
+
+    cfg = _config(
+        config, task=task, model=model, api_base=api_base, samples=samples, seed=seed, out=out
+    )
+    t = get_task(task)
+    dom = domain_of(t)
+    rd = RunDir.create(cfg.out, t.name)
+    write_text(rd.config_path, dump_config(cfg))
+    probes = collect_probe_states(
+        dom, t, episodes=cfg.program.probe_episodes, steps=cfg.program.probe_steps, seed=cfg.seed
+    )
+    ledger = Ledger(rd.path / "llm" / "ledger.jsonl")
+    client = make_client(cfg.llm, replies=[r.text for r in dom.reference_replies(t)], ledger=ledger)
+    cands = synthesize(
+        t,
+        dom,
+        client,
+        samples=cfg.program.samples,
+        repair_attempts=cfg.program.repair_attempts,
+        probe_states=probes,
+        kind=kind,
+        run_dir=rd.path,
+        tick_budget=cfg.program.tick_budget,
+    )
+    for c in cands:
+        if c.source is not None:
+            write_text(rd.programs / f"{c.id}.py", c.source)
+        dup = f" (duplicate of {c.duplicate_of})" if c.duplicate_of else ""
+        names = ", ".join(v.name for v in c.variables)
+        err = "" if c.status == "ok" else f": {c.attempts[-1].error if c.attempts else ''}"
+        typer.echo(f"{c.id}: {c.status}{dup} [{names}] after {len(c.attempts)} attempt(s){err}")
+    totals = ledger.totals()
+    typer.echo(
+        f"llm: {totals['requests']} requests, {totals['tokens']} tokens, ${totals['cost_usd']:.4f}"
+    )
+    typer.echo(str(rd.path))
+
+
+def _read_program(path: Path) -> str:
+    if not path.is_file():
+        raise ConfigError(f"program file {path} not found")
+    return path.read_text(encoding="utf-8")
+
+
+@app.command()
+def check(
+    program: Annotated[Path, typer.Argument(help="program file (.py, or a reply .md)")],
+    task: Annotated[str, typer.Option("--task", help="DOMAIN/TASK")],
+    episodes: Annotated[int, typer.Option(help="random rollouts to probe")] = 3,
+    steps: Annotated[int, typer.Option(help="steps per rollout")] = 50,
+    kind: Annotated[str, typer.Option(help="progress | reward")] = "progress",
+    seed: Annotated[int, typer.Option(help="rollout seed")] = 0,
+) -> None:
+    """Check a program and print the value ranges it gives on random rollouts."""
+    from pcframework.pipeline import collect_probe_states
+    from pcframework.program import compile_program, smoke_test
+    from pcframework.registry import domain_of, get_task
+
+    source = _read_program(program)
+    t = get_task(task)
+    dom = domain_of(t)
+    prog = compile_program(source, dom.feature_library(t).functions, kind=kind)
+    states = collect_probe_states(dom, t, episodes=episodes, steps=steps, seed=seed)
+    values = smoke_test(prog, states)
+    names = [v.name for v in prog.variables] or ["reward"]
+    typer.echo(f"ok: {program} declares {len(names)} variable(s); ran on {len(values)} states")
+    import numpy as np
+
+    arr = np.asarray(values, dtype=float)
+    for i, name in enumerate(names):
+        direction = prog.variables[i].direction if prog.variables else "-"
+        col = arr[:, i]
+        typer.echo(
+            f"  {name:<24} {direction:<10} min {col.min():10.4g}  max {col.max():10.4g}  "
+            f"distinct {len(np.unique(col))}"
+        )
+
+
+# -- training -----------------------------------------------------------------
+@app.command()
+def train(
+    task: Annotated[str, typer.Argument(help="DOMAIN/TASK")],
+    program: Annotated[Path | None, typer.Option("--program", help="progress program file")] = None,
+    reward: RewardOpt = None,
+    binning: BinningOpt = None,
+    bonus: BonusOpt = None,
+    steps: StepsOpt = None,
+    seeds: SeedsOpt = None,
+    seed: SeedOpt = None,
+    out: OutOpt = None,
+    config: ConfigOpt = None,
+    coef: Annotated[float | None, typer.Option("--coef", help="bonus coefficient lambda")] = None,
+    no_eval: Annotated[bool, typer.Option("--no-eval", help="skip fresh-seed evaluation")] = False,
+) -> None:
+    """Train one policy on TASK with a given program and reward."""
+    from pcframework.pipeline import train_one
+
+    cfg = _config(
+        config,
+        task=task,
+        reward=reward,
+        binning=binning,
+        bonus=bonus,
+        steps=steps,
+        seeds=seeds,
+        seed=seed,
+        out=out,
+        **{"reward.coef": coef},
+    )
+    source = _read_program(program) if program is not None else None
+    run_dir, result = train_one(
+        task, cfg, program_source=source, progress=_tty(), evaluate=not no_eval
+    )
+    typer.echo(json.dumps(result))
+    if result.get("status") != "ok":
+        _echo_err(f"training failed: {result.get('error')}")
+        typer.echo(str(run_dir))
+        raise typer.Exit(1)
+    typer.echo(str(run_dir))
+
+
+def _tty() -> bool:
+    return sys.stderr.isatty() and os.environ.get("PCF_NO_PROGRESS", "") != "1"
+
+
+@app.command("run")
+def run_cmd(
+    task: Annotated[str | None, typer.Argument(help="DOMAIN/TASK")] = None,
+    model: ModelOpt = None,
+    api_base: ApiBaseOpt = None,
+    samples: SamplesOpt = None,
+    steps: StepsOpt = None,
+    seeds: SeedsOpt = None,
+    seed: SeedOpt = None,
+    out: OutOpt = None,
+    config: ConfigOpt = None,
+    executor: ExecutorOpt = None,
+    reward: RewardOpt = None,
+    binning: BinningOpt = None,
+    bonus: BonusOpt = None,
+    baselines: Annotated[
+        str | None, typer.Option("--baselines", help="comma-separated reward presets")
+    ] = None,
+    selection: Annotated[
+        str | None, typer.Option("--selection", help="best-of-k | halving")
+    ] = None,
+    workers: Annotated[int | None, typer.Option("--workers", help="parallel trainings")] = None,
+    address: Annotated[str | None, typer.Option("--address", help="Ray cluster address")] = None,
+    episodes: Annotated[
+        int | None, typer.Option("--episodes", help="eval episodes per seed")
+    ] = None,
+    resume: Annotated[
+        Path | None, typer.Option("--resume", help="continue this run directory")
+    ] = None,
+    dry_run: Annotated[
+        bool, typer.Option("--dry-run", help="print config and budget only")
+    ] = False,
+) -> None:
+    """The main job: sample K programs, train, select, evaluate on fresh seeds, report."""
+    from pcframework.config import dump_config
+    from pcframework.pipeline import plan, run
+
+    if resume is not None:
+        result = run(resume=resume, progress=_tty(), log=typer.echo)
+        typer.echo(str(result.run_dir / "report.md"))
+        return
+    if task is None and config is None:
+        raise ConfigError("name a task, e.g. 'pcf run minigrid/doorkey-8x8'")
+    base_list = [b.strip() for b in baselines.split(",") if b.strip()] if baselines else None
+    cfg = _config(
+        config,
+        task=task,
+        model=model,
+        api_base=api_base,
+        samples=samples,
+        steps=steps,
+        seeds=seeds,
+        seed=seed,
+        out=out,
+        executor=executor,
+        reward=reward,
+        binning=binning,
+        bonus=bonus,
+        **{
+            "baselines": base_list,
+            "selection.method": selection,
+            "workers": workers,
+            "ray_address": address,
+            "eval.episodes": episodes,
+        },
+    )
+    if dry_run:
+        typer.echo(dump_config(cfg))
+        typer.echo(json.dumps(plan(cfg), indent=2))
+        return
+    result = run(config=cfg, progress=_tty(), log=typer.echo)
+    sel = result.report.get("selected") or {}
+    if sel:
+        typer.echo(
+            f"selected {sel['id']}: eval success {sel['eval_success_mean']:.2f} "
+            f"± {sel['eval_success_std']:.2f} over {len(sel['eval_seeds'])} fresh seeds"
+        )
+    for b in result.report.get("baselines", []):
+        if b.get("eval_success_mean") is not None:
+            typer.echo(f"baseline {b['name']}: eval success {b['eval_success_mean']:.2f}")
+    typer.echo(str(result.run_dir / "report.md"))
+
+
+@app.command("eval")
+def eval_cmd(
+    run_dir: Annotated[Path, typer.Argument(help="a finished run directory")],
+    seeds: SeedsOpt = None,
+    episodes: Annotated[int | None, typer.Option("--episodes", help="episodes per seed")] = None,
+) -> None:
+    """Evaluate the selected policy of RUN_DIR again on fresh seeds."""
+    from pcframework.config import load_config
+    from pcframework.jobs import execute_job
+    from pcframework.registry import domain_of, get_task
+    from pcframework.runs import RunDir, read_json
+    from pcframework.train.evaluate import eval_seeds
+
+    rd = RunDir.open(run_dir)
+    cfg = load_config(rd.config_path)
+    sel = read_json(rd.path / "selection.json").get("selected")
+    if not sel:
+        raise ConfigError(f"{run_dir} has no selected candidate to evaluate")
+    t = get_task(cfg.task)
+    from pcframework.pipeline import _payload, _reward_spec
+
+    source = (rd.programs / f"{sel}.py").read_text(encoding="utf-8")
+    p = _payload(
+        "eval",
+        sel,
+        run=rd,
+        config=cfg,
+        task=t,
+        domain=domain_of(t),
+        seed=0,
+        source=source,
+        program_kind="progress",
+        reward=_reward_spec(cfg, t, None),
+        until_steps=1,
+    )
+    p["eval_seeds"] = eval_seeds(cfg.seed, seeds or cfg.eval.seeds)
+    p["eval_episodes"] = episodes or cfg.eval.episodes
+    res = execute_job(p)
+    if res.get("status") != "ok":
+        raise ConfigError(f"evaluation failed: {res.get('error')}")
+    typer.echo(f"{sel}: success {res['mean']:.3f} ± {res['std']:.3f} per seed {res['per_seed']}")
+
+
+@app.command()
+def report(run_dir: Annotated[Path, typer.Argument(help="a run directory")]) -> None:
+    """Regenerate report.md, report.json and plots of RUN_DIR."""
+    from pcframework.report import write_report
+    from pcframework.runs import RunDir
+
+    rd = RunDir.open(run_dir)
+    write_report(rd.path)
+    typer.echo(str(rd.path / "report.md"))
+
+
+@app.command("new-domain")
+def new_domain(
+    name: Annotated[str, typer.Argument(help="domain name, e.g. 'myrobots'")],
+    dest: Annotated[Path, typer.Option("--dest", help="parent folder")] = Path("."),
+    force: Annotated[bool, typer.Option("--force", help="overwrite")] = False,
+) -> None:
+    """Write a plugin package skeleton that installs and passes its own test."""
+    from pcframework.testing.scaffold import write_domain_skeleton
+
+    path = write_domain_skeleton(name, dest, force=force)
+    typer.echo(str(path))
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the ``pcf`` console script."""
+    os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
+    try:
+        app(args=argv, standalone_mode=False)
+    except PcfError as exc:
+        _echo_err(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+        sys.exit(2)
+    except KeyboardInterrupt:
+        _echo_err("interrupted; resume with 'pcf run --resume RUN_DIR'")
+        sys.exit(130)
+    except typer.Exit as exc:
+        sys.exit(exc.exit_code)
+    except Exception as exc:  # click usage errors and the like
+        import click
+
+        if isinstance(exc, click.exceptions.ClickException):
+            exc.show()
+            sys.exit(2)
+        if isinstance(exc, click.exceptions.Abort):
+            sys.exit(1)
+        raise
+
+
+if __name__ == "__main__":
+    main()
+
+
+_ = ProgramError  # re-exported for scripts that catch it from the CLI module

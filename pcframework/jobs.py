@@ -1,0 +1,298 @@
+"""Training and evaluation jobs: one candidate or baseline, in its own process.
+
+A job payload is a plain dict (picklable for spawned processes and Ray). The
+job composes the stages for one policy: domain env -> progress program in the
+sandbox -> reward stage -> SB3 trainer, and writes everything into its job
+folder as it goes. Together with :mod:`pcframework.pipeline` it is the only
+code that sees every stage (DESIGN.md); it is split out so a worker process
+imports no more than it needs.
+
+Payload keys:
+    kind: ``"train"`` or ``"eval"``.
+    job_id, task (Task), domain (Domain), out_dir (str), seed (int),
+    program_source (str | None), program_kind (``progress`` | ``reward``),
+    binning, bonus (str | None), binning_params, bonus_params (dict), coef (float),
+    algo, policy, n_envs, hyperparams, device, torch_threads,
+    until_steps (int): train until this many env steps in total (resumes from
+        the job's checkpoint when there is one),
+    checkpoint_every (int), window (int), tick_budget (int),
+    eval_seeds (list[int]), eval_episodes (int), deterministic (bool) for ``eval``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["execute_job", "job_env_factory"]
+
+
+def job_env_factory(payload: dict[str, Any], program: Any, *, for_eval: bool = False) -> Any:
+    """Return a factory of one env for the job: domain env, progress info, policy obs.
+
+    Args:
+        payload: The job payload.
+        program: The compiled program, or ``None``.
+        for_eval: Unused switch kept for symmetry (evaluation uses the same stack).
+
+    Returns:
+        A zero-argument callable building the env.
+    """
+    from pcframework.reward.wrappers import ProgressInfoWrapper
+
+    domain = payload["domain"]
+    task = payload["task"]
+
+    def make() -> Any:
+        env = domain.make_env(task)
+        if program is not None:
+            env = ProgressInfoWrapper(env, progress_of=lambda e: program(domain.snapshot(e, task)))
+        return domain.policy_wrapper(env, task)
+
+    return make
+
+
+def _compile(payload: dict[str, Any]) -> Any:
+    source = payload.get("program_source")
+    if not source:
+        return None
+    from pcframework.program import compile_program
+
+    helpers = payload["domain"].feature_library(payload["task"]).functions
+    return compile_program(
+        source,
+        helpers,
+        kind=payload.get("program_kind", "progress"),
+        tick_budget=payload.get("tick_budget", 100_000),
+    )
+
+
+def _steps_to(curve: list[dict[str, Any]], threshold: float) -> int | None:
+    for point in curve:
+        if point.get("success") is not None and point["success"] >= threshold:
+            return int(point["env_steps"])
+    return None
+
+
+def _read_curve(path: Path) -> list[dict[str, Any]]:
+    if not path.is_file():
+        return []
+    out = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:  # a line cut by a kill
+            continue
+    return out
+
+
+def _truncate_curve(path: Path, upto_steps: int) -> None:
+    """Drop metric lines written after the checkpoint we resume from."""
+    kept = [p for p in _read_curve(path) if p.get("env_steps", 0) <= upto_steps]
+    path.write_text("".join(json.dumps(p) + "\n" for p in kept), encoding="utf-8")
+
+
+def _train(payload: dict[str, Any]) -> dict[str, Any]:
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+
+    from pcframework.program.schema import Variable
+    from pcframework.reward import build_reward_stage
+    from pcframework.reward.wrappers import RewardVecEnvWrapper
+    from pcframework.runs import write_json
+    from pcframework.train.callbacks import SuccessTracker
+    from pcframework.train.sb3 import algorithm_class, build_algorithm, build_vec_env
+
+    torch.set_num_threads(int(payload.get("torch_threads", 1)))
+    t0 = time.perf_counter()
+    out = Path(payload["out_dir"])
+    out.mkdir(parents=True, exist_ok=True)
+    task = payload["task"]
+    program = _compile(payload)
+    variables: list[Variable] = list(getattr(program, "variables", []) or [])
+    make = job_env_factory(payload, program)
+    n_envs = int(payload["n_envs"])
+    venv = build_vec_env([make] * n_envs, seed=int(payload["seed"]))
+    binning, bonus = build_reward_stage(
+        payload.get("binning"),
+        payload["bonus"],
+        coef=float(payload["coef"]),
+        variables=variables,
+        observation_space=venv.observation_space,
+        n_envs=n_envs,
+        binning_params=payload.get("binning_params") or {},
+        bonus_params=payload.get("bonus_params") or {},
+        seed=int(payload["seed"]),
+    )
+    venv = RewardVecEnvWrapper(venv, binning=binning, bonus=bonus, success_key=task.success_key)
+
+    ckpt = out / "checkpoint"
+    metrics = out / "metrics.jsonl"
+    tracker_state: dict[str, Any] = {}
+    algo_cls = algorithm_class(payload["algo"])
+    if (ckpt / "model.zip").is_file():
+        model = algo_cls.load(ckpt / "model.zip", env=venv, device=payload.get("device", "cpu"))
+        venv.load(ckpt / "reward_state.pkl")
+        tracker_state = pickle.loads((ckpt / "tracker.pkl").read_bytes())
+        _truncate_curve(metrics, int(model.num_timesteps))
+    else:
+        model = build_algorithm(
+            payload["algo"],
+            payload["policy"],
+            venv,
+            seed=int(payload["seed"]),
+            hyperparams=dict(payload.get("hyperparams") or {}),
+            tensorboard_log=out / "tb",
+            device=payload.get("device", "cpu"),
+        )
+    until = int(payload["until_steps"])
+    tracker = SuccessTracker(
+        task.success_key,
+        metrics,
+        progress_path=out / "progress.json",
+        total_steps=until,
+        window=int(payload.get("window", 100)),
+        stats_fn=getattr(venv, "stats", None),
+    )
+    if tracker_state:
+        tracker.window.extend(tracker_state.get("window", []))
+        tracker.episodes = tracker_state.get("episodes", 0)
+        tracker.successes = tracker_state.get("successes", 0)
+
+    every = int(payload.get("checkpoint_every", 0))
+
+    class _Checkpoint(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self._next = (model.num_timesteps // every + 1) * every if every else None
+
+        def _on_step(self) -> bool:
+            if self._next is not None and self.num_timesteps >= self._next:
+                self._next += every
+                save_checkpoint()
+            return True
+
+    def save_checkpoint() -> None:
+        tmp = out / "checkpoint.tmp"
+        tmp.mkdir(exist_ok=True)
+        model.save(tmp / "model.zip")
+        venv.save(tmp / "reward_state.pkl")
+        state = {
+            "window": list(tracker.window),
+            "episodes": tracker.episodes,
+            "successes": tracker.successes,
+        }
+        (tmp / "tracker.pkl").write_bytes(pickle.dumps(state))
+        (tmp / "steps.txt").write_text(str(model.num_timesteps))
+        if ckpt.exists():
+            old = out / "checkpoint.old"
+            if old.exists():
+                _rmtree(old)
+            ckpt.rename(old)
+            tmp.rename(ckpt)
+            _rmtree(old)
+        else:
+            tmp.rename(ckpt)
+
+    remaining = until - int(model.num_timesteps)
+    if remaining > 0:
+        model.learn(
+            total_timesteps=remaining,
+            callback=CallbackList([tracker, _Checkpoint()]),
+            reset_num_timesteps=False,
+            tb_log_name="train",
+        )
+    save_checkpoint()
+    model.save(out / "model.zip")
+    venv.save(out / "reward_state.pkl")
+    curve = _read_curve(metrics)
+    stats = venv.stats() if hasattr(venv, "stats") else {}
+    venv.close()
+    result = {
+        "status": "ok",
+        "job_id": payload["job_id"],
+        "train_success": tracker.success_rate,
+        "env_steps": int(model.num_timesteps),
+        "episodes": tracker.episodes,
+        "wall_s": round(time.perf_counter() - t0, 2),
+        "steps_to_50": _steps_to(curve, 0.5),
+        "steps_to_90": _steps_to(curve, 0.9),
+        "reward_stats": {k: v for k, v in stats.items() if isinstance(v, int | float | bool)},
+        "pid": os.getpid(),
+    }
+    write_json(out / "result.json", result)
+    return result
+
+
+def _rmtree(path: Path) -> None:
+    import shutil
+
+    shutil.rmtree(path, ignore_errors=True)
+
+
+def _evaluate(payload: dict[str, Any]) -> dict[str, Any]:
+    import torch
+
+    from pcframework.runs import write_json
+    from pcframework.train.evaluate import evaluate_policy_success
+    from pcframework.train.sb3 import algorithm_class
+
+    torch.set_num_threads(int(payload.get("torch_threads", 1)))
+    out = Path(payload["out_dir"])
+    program = _compile(payload)
+    model = algorithm_class(payload["algo"]).load(out / "model.zip", device="cpu")
+    deterministic = bool(payload.get("deterministic", False))
+    result = evaluate_policy_success(
+        lambda obs: model.predict(obs, deterministic=deterministic)[0],
+        job_env_factory(payload, program, for_eval=True),
+        seeds=list(payload["eval_seeds"]),
+        episodes=int(payload["eval_episodes"]),
+        success_key=payload["task"].success_key,
+        trace_key="pcf_progress" if program is not None else None,
+        trace_episodes=3 if program is not None else 0,
+    )
+    data = {"status": "ok", "job_id": payload["job_id"], **result.to_dict()}
+    write_json(out / "eval.json", data)
+    return data
+
+
+def execute_job(payload: dict[str, Any]) -> dict[str, Any]:
+    """Run one job (in whatever process the executor chose).
+
+    Args:
+        payload: See the module docstring.
+
+    Returns:
+        A JSON-ready result dict with ``status`` ``"ok"`` or ``"failed"``.
+    """
+    from pcframework.errors import PcfError
+
+    try:
+        if payload["kind"] == "train":
+            return _train(payload)
+        if payload["kind"] == "eval":
+            return _evaluate(payload)
+        raise ValueError(f"unknown job kind {payload['kind']!r}")
+    except PcfError as exc:
+        result = {"status": "failed", "job_id": payload.get("job_id"), "error": str(exc)}
+    except Exception as exc:  # noqa: BLE001 - one job's failure must not end the run
+        import traceback
+
+        result = {
+            "status": "failed",
+            "job_id": payload.get("job_id"),
+            "error": f"{type(exc).__name__}: {exc}".splitlines()[0][:300],
+            "traceback": traceback.format_exc(limit=15),
+        }
+    try:
+        from pcframework.runs import write_json
+
+        name = "result.json" if payload["kind"] == "train" else "eval.json"
+        write_json(Path(payload["out_dir"]) / name, result)
+    except OSError:
+        pass
+    return result

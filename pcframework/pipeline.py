@@ -1,0 +1,757 @@
+"""The main job: task -> candidates -> policies -> best -> fresh-seed evaluation -> report.
+
+Stages, each recorded in ``state.json`` of the run directory so that
+``pcf run --resume RUN_DIR`` continues where a run stopped:
+
+1. ``synthesis``: render the prompt, ask the LLM for K programs, check them.
+2. ``training``: train one policy per valid candidate (best of K), or in rounds
+   of successive halving; sparse and SimHash baselines train alongside.
+3. ``selection``: keep the candidate with the best training success.
+4. baselines that need the selected program (dense progress, progress delta)
+   and the LLM-written dense reward.
+5. ``eval``: the selected policy and every baseline on fresh seeds.
+6. ``report``: ``report.json``, ``report.md`` and plots.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pcframework.config import REWARD_PRESETS, RunConfig, dump_config, load_config
+from pcframework.domain import Domain, Task
+from pcframework.errors import ConfigError, RunDirError
+from pcframework.registry import domain_of, get_task
+from pcframework.runs import RunDir, read_json, write_json, write_text
+
+__all__ = ["RunResult", "collect_probe_states", "plan", "run", "train_one"]
+
+
+@dataclass
+class RunResult:
+    """What :func:`run` returns.
+
+    Attributes:
+        run_dir: The run directory.
+        report: The ``report.json`` content.
+    """
+
+    run_dir: Path
+    report: dict[str, Any]
+
+
+# -- probe states -------------------------------------------------------------
+def collect_probe_states(
+    domain: Domain, task: Task, *, episodes: int, steps: int, seed: int
+) -> list[dict[str, Any]]:
+    """Snapshots from short random rollouts, for smoke tests of candidates.
+
+    Args:
+        domain: The task's domain.
+        task: The task.
+        episodes: Rollouts.
+        steps: Steps per rollout at most.
+        seed: Seed of the first rollout.
+
+    Returns:
+        The snapshots, in order.
+    """
+    env = domain.make_env(task)
+    env.action_space.seed(seed)
+    states = []
+    try:
+        for ep in range(episodes):
+            env.reset(seed=seed + ep)
+            states.append(domain.snapshot(env, task))
+            for _ in range(steps):
+                _, _, term, trunc, _ = env.step(env.action_space.sample())
+                states.append(domain.snapshot(env, task))
+                if term or trunc:
+                    break
+    finally:
+        env.close()
+    return states
+
+
+# -- job payloads -------------------------------------------------------------
+def _training_settings(config: RunConfig, task: Task) -> dict[str, Any]:
+    d = task.training
+    t = config.training
+    hyper = dict(d.hyperparams)
+    hyper.update(t.hyperparams)
+    return {
+        "algo": t.algo or d.algo,
+        "policy": d.policy,
+        "steps": t.steps or d.total_steps,
+        "n_envs": t.n_envs or d.n_envs,
+        "hyperparams": hyper,
+        "device": t.device,
+        "torch_threads": t.torch_threads,
+    }
+
+
+def _reward_spec(config: RunConfig, task: Task, preset: str | None) -> dict[str, Any]:
+    rc = config.reward if preset is None else config.reward.model_copy(update={"preset": preset})
+    if preset is not None:  # a baseline uses its preset as it is, not the run's overrides
+        rc = rc.model_copy(update={"binning": None, "bonus": None})
+    binning, bonus, uses_program = rc.resolved()
+    coef = rc.coef if rc.coef is not None else task.training.lambda_bonus
+    if bonus in ("dense-progress", "progress-delta", "llm-reward") and rc.coef is None:
+        coef = 1.0
+    return {
+        "binning": binning,
+        "bonus": bonus,
+        "binning_params": rc.binning_params if preset is None else {},
+        "bonus_params": rc.bonus_params if preset is None else {},
+        "coef": coef,
+        "uses_program": uses_program,
+    }
+
+
+def _payload(
+    kind: str,
+    job_id: str,
+    *,
+    run: RunDir,
+    config: RunConfig,
+    task: Task,
+    domain: Domain,
+    seed: int,
+    source: str | None,
+    program_kind: str,
+    reward: dict[str, Any],
+    until_steps: int,
+) -> dict[str, Any]:
+    train = _training_settings(config, task)
+    return {
+        "kind": kind,
+        "job_id": job_id,
+        "task": task,
+        "domain": domain,
+        "out_dir": str(run.job_dir(job_id)),
+        "seed": seed,
+        "program_source": source,
+        "program_kind": program_kind,
+        "binning": reward["binning"],
+        "bonus": reward["bonus"],
+        "binning_params": reward["binning_params"],
+        "bonus_params": reward["bonus_params"],
+        "coef": reward["coef"],
+        "algo": train["algo"],
+        "policy": train["policy"],
+        "n_envs": train["n_envs"],
+        "hyperparams": train["hyperparams"],
+        "device": train["device"],
+        "torch_threads": train["torch_threads"],
+        "until_steps": until_steps,
+        "checkpoint_every": max(until_steps // 10, train["n_envs"]),
+        "window": config.selection.window_episodes,
+        "tick_budget": config.program.tick_budget,
+        "eval_seeds": [],
+        "eval_episodes": config.eval.episodes,
+        "deterministic": config.eval.deterministic,
+    }
+
+
+# -- progress display ---------------------------------------------------------
+class _ProgressView:
+    """A rich progress bar per job, fed from each job's ``progress.json``."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self._bars: dict[str, tuple[Path, Any]] = {}
+        self._progress: Any = None
+
+    def __enter__(self) -> _ProgressView:
+        if self.enabled:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self._progress = Progress(
+                TextColumn("{task.description:<28}"),
+                BarColumn(),
+                TextColumn("{task.completed:>9,.0f}/{task.total:,.0f} steps"),
+                TextColumn("{task.fields[success]}"),
+                TimeElapsedColumn(),
+                transient=False,
+            )
+            self._progress.start()
+        return self
+
+    def track(self, payloads: list[dict[str, Any]]) -> None:
+        if not self.enabled:
+            return
+        for p in payloads:
+            key = p["job_id"]
+            if key in self._bars:
+                bar = self._bars[key][1]
+                self._progress.update(bar, total=p["until_steps"])
+                continue
+            bar = self._progress.add_task(key, total=p["until_steps"], success="")
+            self._bars[key] = (Path(p["out_dir"]) / "progress.json", bar)
+
+    def poll(self) -> None:
+        if not self.enabled:
+            return
+        import json
+
+        for path, bar in self._bars.values():
+            try:
+                data = json.loads(path.read_text(encoding="utf-8"))
+            except (OSError, ValueError):
+                continue
+            success = data.get("success")
+            text = f"success {success:.2f}" if success is not None else ""
+            self._progress.update(bar, completed=data.get("env_steps", 0), success=text)
+
+    def __exit__(self, *exc: object) -> None:
+        if self._progress is not None:
+            self.poll()
+            self._progress.stop()
+
+
+# -- the run ------------------------------------------------------------------
+def plan(config: RunConfig) -> dict[str, Any]:
+    """The budget a run will spend, without running it (``pcf run --dry-run``)."""
+    from pcframework.train.select import halving_cost, halving_schedule
+
+    task = get_task(config.task)
+    train = _training_settings(config, task)
+    k = config.program.samples
+    steps = train["steps"]
+    if config.selection.method == "halving":
+        rounds = halving_schedule(k, steps, config.selection.halving_eta)
+        selection_steps = halving_cost(rounds)
+    else:
+        rounds = []
+        selection_steps = k * steps
+    return {
+        "task": task.name,
+        "samples": k,
+        "steps_per_policy": steps,
+        "selection": config.selection.method,
+        "rounds": [r.__dict__ for r in rounds],
+        "selection_env_steps": selection_steps,
+        "best_of_k_env_steps": k * steps,
+        "baselines": list(config.baselines),
+        "baseline_env_steps": len(config.baselines) * steps,
+        "eval_seeds": config.eval.seeds,
+        "eval_episodes_per_seed": config.eval.episodes,
+        "n_envs": train["n_envs"],
+        "algo": train["algo"],
+    }
+
+
+def _check_baselines(names: list[str]) -> None:
+    for name in names:
+        if name not in REWARD_PRESETS or name == "progress-counts":
+            from pcframework.errors import UnknownNameError
+
+            known = [n for n in REWARD_PRESETS if n != "progress-counts"]
+            raise ConfigError(str(UnknownNameError("baseline", name, known)))
+
+
+def run(
+    task: str | Task | None = None,
+    config: RunConfig | None = None,
+    *,
+    resume: str | Path | None = None,
+    progress: bool = False,
+    log: Callable[[str], None] | None = None,
+) -> RunResult:
+    """Run the main job (``pcframework.run``).
+
+    Args:
+        task: Task name or object (overrides ``config.task``).
+        config: The run config (defaults when ``None``).
+        resume: An existing run directory to continue instead of starting anew.
+        progress: Show rich progress bars.
+        log: Where to send one-line status messages (default: silent).
+
+    Returns:
+        The run directory and report.
+    """
+    say = log or (lambda _msg: None)
+    if resume is not None:
+        rd = RunDir.open(resume)
+        config = load_config(rd.config_path)
+    else:
+        config = (config or RunConfig()).model_copy(deep=True)
+        if task is not None:
+            config.task = task.name if isinstance(task, Task) else task
+        if not config.task:
+            raise ConfigError("no task given; name one like 'minigrid/doorkey-8x8'")
+        rd = None
+    task_obj = get_task(task if isinstance(task, Task) else config.task)
+    domain = domain_of(task_obj)
+    _check_baselines(config.baselines)
+    config.reward.resolved()  # validates the preset
+    if rd is None:
+        rd = RunDir.create(config.out, task_obj.name)
+        write_text(rd.config_path, dump_config(config))
+    say(f"run directory: {rd.path}")
+    t0 = time.perf_counter()
+    state = rd.state()
+
+    from pcframework.train.executors import make_executor
+
+    executor = make_executor(config.executor, workers=config.workers, address=config.ray_address)
+
+    # 1. synthesis
+    candidates = _synthesis_stage(rd, config, task_obj, domain, state, say)
+
+    # 2-3. training and selection
+    train = _training_settings(config, task_obj)
+    reward = _reward_spec(config, task_obj, None)
+    with _ProgressView(progress) as view:
+
+        def launch(payloads: list[dict[str, Any]]) -> list[dict[str, Any]]:
+            todo = [p for p in payloads if not _done(p)]
+            view.track(payloads)
+            results = executor.map(_job_entry(), todo, poll=view.poll) if todo else []
+            by_id = {p["job_id"]: r for p, r in zip(todo, results, strict=True)}
+            return [by_id.get(p["job_id"]) or _load_result(p) for p in payloads]
+
+        ok = [c for c in candidates if c["status"] == "ok" and not c.get("duplicate_of")]
+        cand_payloads = {
+            c["id"]: _payload(
+                "train",
+                c["id"],
+                run=rd,
+                config=config,
+                task=task_obj,
+                domain=domain,
+                seed=_train_seed(config.seed, i),
+                source=c["source"],
+                program_kind="progress",
+                reward=reward,
+                until_steps=train["steps"],
+            )
+            for i, c in enumerate(ok)
+        }
+        early_baselines = [b for b in config.baselines if not REWARD_PRESETS[b]["uses_program"]]
+        base_payloads = {
+            b: _payload(
+                "train",
+                f"baseline-{b}",
+                run=rd,
+                config=config,
+                task=task_obj,
+                domain=domain,
+                seed=_train_seed(config.seed, 0),
+                source=None,
+                program_kind="progress",
+                reward=_reward_spec(config, task_obj, b),
+                until_steps=train["steps"],
+            )
+            for b in early_baselines
+        }
+        results: dict[str, dict[str, Any]] = {}
+        selection_log: list[dict[str, Any]] = []
+        if config.selection.method == "halving" and len(cand_payloads) > 1:
+            results, selection_log = _halving(
+                launch, cand_payloads, base_payloads, config, train["steps"], say
+            )
+        else:
+            all_results = launch(list(cand_payloads.values()) + list(base_payloads.values()))
+            for p, r in zip(
+                list(cand_payloads.values()) + list(base_payloads.values()),
+                all_results,
+                strict=True,
+            ):
+                results[p["job_id"]] = r
+        selected = _select(rd, candidates, results, config, selection_log)
+        say(f"selected: {selected['id'] if selected else 'none'}")
+
+        # 4. baselines that need a program
+        late = [b for b in config.baselines if REWARD_PRESETS[b]["uses_program"]]
+        late_payloads = []
+        for b in late:
+            source, kind = _baseline_program(b, rd, config, task_obj, domain, candidates, selected)
+            if source is None:
+                results[f"baseline-{b}"] = {
+                    "status": "failed",
+                    "error": "no valid program for this baseline",
+                }
+                continue
+            late_payloads.append(
+                _payload(
+                    "train",
+                    f"baseline-{b}",
+                    run=rd,
+                    config=config,
+                    task=task_obj,
+                    domain=domain,
+                    seed=_train_seed(config.seed, 0),
+                    source=source,
+                    program_kind=kind,
+                    reward=_reward_spec(config, task_obj, b),
+                    until_steps=train["steps"],
+                )
+            )
+        for p, r in zip(late_payloads, launch(late_payloads), strict=True):
+            results[p["job_id"]] = r
+
+        # 5. evaluation on fresh seeds
+        from pcframework.train.evaluate import eval_seeds
+
+        seeds = eval_seeds(config.seed, config.eval.seeds)
+        eval_payloads = []
+        jobs_by_id = {p["job_id"]: p for p in cand_payloads.values()}
+        jobs_by_id.update({p["job_id"]: p for p in base_payloads.values()})
+        jobs_by_id.update({p["job_id"]: p for p in late_payloads})
+        wanted = ([selected["id"]] if selected else []) + [
+            f"baseline-{b}" for b in config.baselines
+        ]
+        for job_id in wanted:
+            if results.get(job_id, {}).get("status") != "ok":
+                continue
+            p = dict(jobs_by_id[job_id], kind="eval", eval_seeds=seeds)
+            eval_payloads.append(p)
+        evals = {}
+        todo = [p for p in eval_payloads if not (Path(p["out_dir"]) / "eval.json").is_file()]
+        if todo:
+            say(f"evaluating {len(todo)} policies on {len(seeds)} fresh seeds")
+            for p, r in zip(todo, executor.map(_job_entry(), todo), strict=True):
+                evals[p["job_id"]] = r
+        for p in eval_payloads:
+            if p["job_id"] not in evals:
+                evals[p["job_id"]] = read_json(Path(p["out_dir"]) / "eval.json")
+    write_json(rd.path / "eval.json", {"seeds": seeds, "results": evals})
+    rd.mark("eval")
+
+    # 6. report
+    from pcframework.report import write_report
+
+    rd.mark("wall_s", round(time.perf_counter() - t0 + float(state.get("wall_s", 0.0)), 1))
+    report = write_report(rd.path)
+    rd.mark("report")
+    say(f"report: {rd.path / 'report.md'}")
+    return RunResult(run_dir=rd.path, report=report)
+
+
+def _train_seed(master: int, index: int) -> int:
+    from pcframework.train.evaluate import training_seed
+
+    return training_seed(master, index)
+
+
+def _job_entry() -> Callable[[dict[str, Any]], dict[str, Any]]:
+    from pcframework.jobs import execute_job
+
+    return execute_job
+
+
+def _done(payload: dict[str, Any]) -> bool:
+    path = Path(payload["out_dir"]) / "result.json"
+    if not path.is_file():
+        return False
+    try:
+        data = read_json(path)
+    except RunDirError:
+        return False
+    if data.get("status") == "failed":
+        return True
+    return int(data.get("env_steps", 0)) >= int(payload["until_steps"])
+
+
+def _load_result(payload: dict[str, Any]) -> dict[str, Any]:
+    path = Path(payload["out_dir"]) / "result.json"
+    if path.is_file():
+        return read_json(path)
+    return {"status": "failed", "error": "no result written"}
+
+
+def _synthesis_stage(
+    rd: RunDir,
+    config: RunConfig,
+    task: Task,
+    domain: Domain,
+    state: dict[str, Any],
+    say: Callable[[str], None],
+) -> list[dict[str, Any]]:
+    """Ask for K programs, or read them back on resume."""
+    if "synthesis" in state:
+        return _read_candidates(rd, state["synthesis"])
+    _, _, uses_program = config.reward.resolved()
+    if not uses_program:
+        rd.mark("synthesis", [])
+        return []
+    from pcframework.llm import Ledger, make_client
+    from pcframework.program.synthesize import synthesize
+
+    probes = collect_probe_states(
+        domain,
+        task,
+        episodes=config.program.probe_episodes,
+        steps=config.program.probe_steps,
+        seed=config.seed,
+    )
+    ledger = Ledger(rd.path / "llm" / "ledger.jsonl")
+    replies = [r.text for r in domain.reference_replies(task)]
+    client = make_client(config.llm, replies=replies, ledger=ledger)
+    say(f"asking {config.llm.model} for {config.program.samples} progress programs")
+    cands = synthesize(
+        task,
+        domain,
+        client,
+        samples=config.program.samples,
+        repair_attempts=config.program.repair_attempts,
+        probe_states=probes,
+        kind="progress",
+        run_dir=rd.path,
+        tick_budget=config.program.tick_budget,
+    )
+    summary = []
+    for c in cands:
+        if c.source is not None:
+            write_text(rd.programs / f"{c.id}.py", c.source)
+        summary.append(
+            {
+                "id": c.id,
+                "status": c.status,
+                "duplicate_of": c.duplicate_of,
+                "attempts": len(c.attempts),
+                "error": next((a.error for a in reversed(c.attempts) if a.error), None)
+                if c.status != "ok"
+                else None,
+                "variables": [v.name for v in c.variables],
+            }
+        )
+    rd.mark("synthesis", summary)
+    rd.mark("llm", ledger.totals())
+    ok = sum(1 for c in summary if c["status"] == "ok")
+    say(f"{ok} of {len(summary)} candidates passed the checks")
+    return _read_candidates(rd, summary)
+
+
+def _read_candidates(rd: RunDir, summary: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    out = []
+    for item in summary:
+        c = dict(item)
+        path = rd.programs / f"{c['id']}.py"
+        c["source"] = path.read_text(encoding="utf-8") if path.is_file() else None
+        out.append(c)
+    return out
+
+
+def _halving(
+    launch: Callable[[list[dict[str, Any]]], list[dict[str, Any]]],
+    cand_payloads: dict[str, dict[str, Any]],
+    base_payloads: dict[str, dict[str, Any]],
+    config: RunConfig,
+    budget: int,
+    say: Callable[[str], None],
+) -> tuple[dict[str, dict[str, Any]], list[dict[str, Any]]]:
+    from pcframework.train.select import Scored, halving_schedule, keep_best
+
+    rounds = halving_schedule(len(cand_payloads), budget, config.selection.halving_eta)
+    alive = list(cand_payloads)
+    results: dict[str, dict[str, Any]] = {}
+    log: list[dict[str, Any]] = []
+    for rnd in rounds:
+        payloads = [dict(cand_payloads[c], until_steps=rnd.until_steps) for c in alive]
+        extra = list(base_payloads.values()) if rnd.index == len(rounds) - 1 else []
+        say(f"halving round {rnd.index}: {len(alive)} candidates to {rnd.until_steps:,} steps")
+        for p, r in zip(payloads + extra, launch(payloads + extra), strict=True):
+            results[p["job_id"]] = r
+        scored = [
+            Scored(
+                c,
+                results[c].get("status") == "ok",
+                results[c].get("train_success"),
+                results[c].get("steps_to_50"),
+            )
+            for c in alive
+        ]
+        keep_n = rounds[rnd.index + 1].survivors if rnd.index + 1 < len(rounds) else 1
+        kept = [s.id for s in keep_best(scored, keep_n)]
+        log.append(
+            {
+                "round": rnd.index,
+                "until_steps": rnd.until_steps,
+                "trained": alive,
+                "scores": {s.id: s.success for s in scored},
+                "kept": kept,
+            }
+        )
+        alive = kept or alive[:1]
+        for p in cand_payloads.values():
+            if p["job_id"] in alive:
+                p["until_steps"] = rnd.until_steps
+    if not base_payloads or len(rounds) == 0:
+        return results, log
+    return results, log
+
+
+def _select(
+    rd: RunDir,
+    candidates: list[dict[str, Any]],
+    results: dict[str, dict[str, Any]],
+    config: RunConfig,
+    halving_log: list[dict[str, Any]],
+) -> dict[str, Any] | None:
+    from pcframework.train.select import Scored, best_of
+
+    scored = []
+    for c in candidates:
+        r = results.get(c["id"])
+        if r is None:
+            continue
+        scored.append(
+            Scored(c["id"], r.get("status") == "ok", r.get("train_success"), r.get("steps_to_50"))
+        )
+    if halving_log:
+        final = set(halving_log[-1]["trained"])
+        scored = [s for s in scored if s.id in final]
+    best = best_of(scored)
+    data = {
+        "method": config.selection.method,
+        "criterion": f"training success over the last {config.selection.window_episodes} episodes",
+        "scores": {s.id: s.success for s in scored},
+        "selected": best.id if best else None,
+        "rounds": halving_log,
+    }
+    write_json(rd.path / "selection.json", data)
+    rd.mark("selection", data["selected"])
+    if best is None:
+        return None
+    return next(c for c in candidates if c["id"] == best.id)
+
+
+def _baseline_program(
+    name: str,
+    rd: RunDir,
+    config: RunConfig,
+    task: Task,
+    domain: Domain,
+    candidates: list[dict[str, Any]],
+    selected: dict[str, Any] | None,
+) -> tuple[str | None, str]:
+    """The program a baseline trains with: the selected one, or an LLM reward."""
+    if name != "llm-reward":
+        chosen = selected or next((c for c in candidates if c["status"] == "ok"), None)
+        return (chosen["source"] if chosen else None), "progress"
+    path = rd.path / "llm-reward" / "reward.py"
+    if path.is_file():
+        return path.read_text(encoding="utf-8"), "reward"
+    from pcframework.llm import Ledger, make_client
+    from pcframework.program.synthesize import synthesize
+
+    probes = collect_probe_states(
+        domain,
+        task,
+        episodes=config.program.probe_episodes,
+        steps=config.program.probe_steps,
+        seed=config.seed,
+    )
+    ledger = Ledger(rd.path / "llm" / "ledger.jsonl")
+    replies = (
+        [r.text for r in domain.reference_replies(task, kind="reward")]
+        if _takes_kind(domain)
+        else []
+    )
+    client = make_client(config.llm, replies=replies, ledger=ledger)
+    try:
+        cands = synthesize(
+            task,
+            domain,
+            client,
+            samples=1,
+            repair_attempts=config.program.repair_attempts,
+            probe_states=probes,
+            kind="reward",
+            run_dir=rd.path / "llm-reward",
+            tick_budget=config.program.tick_budget,
+        )
+    except Exception as exc:  # noqa: BLE001 - a baseline's failure is recorded, not fatal
+        write_json(rd.path / "llm-reward" / "error.json", {"error": str(exc)})
+        return None, "reward"
+    ok = next((c for c in cands if c.status == "ok"), None)
+    if ok is None or ok.source is None:
+        return None, "reward"
+    write_text(path, ok.source)
+    return ok.source, "reward"
+
+
+def _takes_kind(domain: Domain) -> bool:
+    import inspect
+
+    return "kind" in inspect.signature(domain.reference_replies).parameters
+
+
+# -- one training (pcf train) -------------------------------------------------
+def train_one(
+    task: str | Task,
+    config: RunConfig,
+    *,
+    program_source: str | None,
+    progress: bool = False,
+    evaluate: bool = True,
+) -> tuple[Path, dict[str, Any]]:
+    """Train one policy with a given program and reward (``pcf train``).
+
+    Args:
+        task: Task name or object.
+        config: Run config (reward, training, eval settings are used).
+        program_source: The progress program, or ``None`` for rewards that need none.
+        progress: Show a progress bar.
+        evaluate: Also evaluate on fresh seeds.
+
+    Returns:
+        The run directory and the ``train.json`` content.
+    """
+    task_obj = get_task(task)
+    domain = domain_of(task_obj)
+    _, _, uses_program = config.reward.resolved()
+    if uses_program and not program_source:
+        raise ConfigError(f"reward {config.reward.preset!r} needs a program: pass --program FILE")
+    kind = "reward" if config.reward.resolved()[1] == "llm-reward" else "progress"
+    if program_source:
+        from pcframework.program import compile_program
+
+        compile_program(program_source, domain.feature_library(task_obj).functions, kind=kind)
+    config = config.model_copy(update={"task": task_obj.name})
+    rd = RunDir.create(config.out, task_obj.name)
+    write_text(rd.config_path, dump_config(config))
+    if program_source:
+        write_text(rd.programs / "program.py", program_source)
+    train = _training_settings(config, task_obj)
+    payload = _payload(
+        "train",
+        "train",
+        run=rd,
+        config=config,
+        task=task_obj,
+        domain=domain,
+        seed=_train_seed(config.seed, 0),
+        source=program_source if uses_program else None,
+        program_kind=kind,
+        reward=_reward_spec(config, task_obj, None),
+        until_steps=train["steps"],
+    )
+    from pcframework.train.executors import LocalExecutor
+
+    executor = LocalExecutor(1)
+    with _ProgressView(progress) as view:
+        view.track([payload])
+        result = executor.map(_job_entry(), [payload], poll=view.poll)[0]
+    out: dict[str, Any] = {
+        "task": task_obj.name,
+        "reward": config.reward.preset,
+        "status": result.get("status"),
+        "env_steps": result.get("env_steps"),
+        "train_success": result.get("train_success"),
+        "error": result.get("error"),
+    }
+    if evaluate and result.get("status") == "ok":
+        from pcframework.train.evaluate import eval_seeds
+
+        ev = dict(payload, kind="eval", eval_seeds=eval_seeds(config.seed, config.eval.seeds))
+        er = executor.map(_job_entry(), [ev])[0]
+        out["eval_success_mean"] = er.get("mean")
+        out["eval_success_std"] = er.get("std")
+    write_json(rd.path / "train.json", out)
+    return rd.path, out

@@ -1,0 +1,321 @@
+"""Tables and plots of a run, rebuilt from its run directory alone.
+
+``pcf report RUN_DIR`` calls :func:`write_report`, so a report can be
+regenerated (or produced for a run that was interrupted) at any time.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from pcframework.runs import read_json, write_json, write_text
+
+__all__ = ["build_report", "render_markdown", "write_plots", "write_report"]
+
+
+def _maybe(path: Path) -> Any:
+    return read_json(path) if path.is_file() else None
+
+
+def _curve(job_dir: Path) -> list[dict[str, Any]]:
+    path = job_dir / "metrics.jsonl"
+    if not path.is_file():
+        return []
+    out = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
+
+
+def _ledger_totals(run: Path) -> dict[str, Any]:
+    totals = {"requests": 0, "tokens": 0, "cost_usd": 0.0, "cached": 0}
+    path = run / "llm" / "ledger.jsonl"
+    if not path.is_file():
+        return totals
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        totals["requests"] += 1
+        totals["tokens"] += int(rec.get("prompt_tokens", 0)) + int(rec.get("completion_tokens", 0))
+        totals["cost_usd"] += float(rec.get("cost_usd", 0.0) or 0.0)
+        totals["cached"] += int(bool(rec.get("cached", False)))
+    totals["cost_usd"] = round(totals["cost_usd"], 6)
+    return totals
+
+
+def build_report(run_dir: str | Path) -> dict[str, Any]:
+    """Collect a run's results into the ``report.json`` structure.
+
+    Args:
+        run_dir: The run directory.
+
+    Returns:
+        The report dict (see DESIGN.md, "Public contract").
+    """
+    run = Path(run_dir)
+    state = _maybe(run / "state.json") or {}
+    selection = _maybe(run / "selection.json") or {}
+    evals = (_maybe(run / "eval.json") or {}).get("results", {})
+    import tomllib
+
+    config = tomllib.loads((run / "config.toml").read_text(encoding="utf-8"))
+    candidates = []
+    env_total = 0
+    for item in state.get("synthesis", []):
+        job = run / "candidates" / item["id"]
+        result = _maybe(job / "result.json") or {}
+        steps = int(result.get("env_steps", 0) or 0)
+        env_total += steps
+        status = item["status"]
+        if status == "ok" and item.get("duplicate_of"):
+            status = "duplicate"
+        elif status == "ok":
+            status = result.get("status", "not-trained")
+        candidates.append(
+            {
+                "id": item["id"],
+                "status": status,
+                "variables": item.get("variables", []),
+                "duplicate_of": item.get("duplicate_of"),
+                "train_success": result.get("train_success"),
+                "env_steps": steps,
+                "steps_to_50": result.get("steps_to_50"),
+                "steps_to_90": result.get("steps_to_90"),
+                "wall_s": result.get("wall_s"),
+                "error": result.get("error") or item.get("error"),
+            }
+        )
+    baselines = []
+    for name in config.get("baselines", []):
+        job = run / "baselines" / name
+        result = _maybe(job / "result.json") or {}
+        ev = evals.get(f"baseline-{name}") or {}
+        steps = int(result.get("env_steps", 0) or 0)
+        env_total += steps
+        baselines.append(
+            {
+                "name": name,
+                "status": result.get("status", "not-trained"),
+                "train_success": result.get("train_success"),
+                "env_steps": steps,
+                "steps_to_50": result.get("steps_to_50"),
+                "steps_to_90": result.get("steps_to_90"),
+                "wall_s": result.get("wall_s"),
+                "eval_success_mean": ev.get("mean"),
+                "eval_success_std": ev.get("std"),
+                "eval_per_seed": ev.get("per_seed"),
+                "error": result.get("error") or ev.get("error"),
+            }
+        )
+    sel_id = selection.get("selected")
+    selected = None
+    if sel_id:
+        ev = evals.get(sel_id) or {}
+        selected = {
+            "id": sel_id,
+            "eval_success_mean": ev.get("mean"),
+            "eval_success_std": ev.get("std"),
+            "eval_seeds": ev.get("seeds", []),
+            "eval_per_seed": ev.get("per_seed"),
+            "eval_episodes_per_seed": ev.get("episodes"),
+            "error": ev.get("error"),
+        }
+    k_full = None
+    train_steps = [c["env_steps"] for c in candidates if c["env_steps"]]
+    if selection.get("rounds") and train_steps:
+        k_full = len([c for c in candidates if c["status"] not in ("rejected", "duplicate")]) * max(
+            train_steps
+        )
+    report = {
+        "task": config.get("task"),
+        "run_dir": str(run),
+        "env_steps_total": env_total,
+        "selection_env_steps": sum(c["env_steps"] for c in candidates),
+        "best_of_k_env_steps": k_full,
+        "selection_method": selection.get("method"),
+        "wall_s": state.get("wall_s"),
+        "candidates": candidates,
+        "selected": selected,
+        "baselines": baselines,
+        "llm": _ledger_totals(run),
+        "llm_model": config.get("llm", {}).get("model", "replay"),
+    }
+    return report
+
+
+def _fmt(x: Any, digits: int = 2) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        if math.isnan(x):
+            return "-"
+        return f"{x:.{digits}f}"
+    if isinstance(x, int):
+        return f"{x:,}"
+    return str(x)
+
+
+def render_markdown(report: dict[str, Any]) -> str:
+    """The ``report.md`` text of a report dict."""
+    lines = [f"# Run report: {report['task']}", ""]
+    sel = report.get("selected")
+    if sel:
+        lines += [
+            f"Selected candidate **{sel['id']}**: evaluation success "
+            f"**{_fmt(sel['eval_success_mean'])} ± {_fmt(sel['eval_success_std'])}** "
+            f"over {len(sel.get('eval_seeds') or [])} fresh seeds "
+            f"({sel.get('eval_episodes_per_seed') or '-'} episodes each).",
+            "",
+        ]
+    else:
+        lines += ["No candidate was selected (none trained successfully).", ""]
+    lines += [
+        f"Env steps in total: {_fmt(report['env_steps_total'])}; "
+        f"on selection: {_fmt(report['selection_env_steps'])}"
+        + (
+            f" (best-of-K at the full budget would cost {_fmt(report['best_of_k_env_steps'])})"
+            if report.get("best_of_k_env_steps")
+            else ""
+        )
+        + f"; wall time {_fmt(report.get('wall_s'), 0)} s.",
+        "",
+        "## Candidates",
+        "",
+        "| id | status | train success | env steps | steps to 50 % | steps to 90 % | wall s |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for c in report["candidates"]:
+        lines.append(
+            f"| {c['id']} | {c['status']} | {_fmt(c['train_success'])} | {_fmt(c['env_steps'])} | "
+            f"{_fmt(c['steps_to_50'])} | {_fmt(c['steps_to_90'])} | {_fmt(c['wall_s'], 0)} |"
+        )
+    if report["baselines"]:
+        lines += [
+            "",
+            "## Baselines (same trainer, budget and seeds)",
+            "",
+            "| name | status | eval success | train success | env steps | steps to 50 % |"
+            " steps to 90 % | wall s |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for b in report["baselines"]:
+            ev = b["eval_success_mean"]
+            ev_text = f"{_fmt(ev)} ± {_fmt(b['eval_success_std'])}" if ev is not None else "-"
+            lines.append(
+                f"| {b['name']} | {b['status']} | {ev_text} | {_fmt(b['train_success'])} | "
+                f"{_fmt(b['env_steps'])} | {_fmt(b['steps_to_50'])} | {_fmt(b['steps_to_90'])} | "
+                f"{_fmt(b['wall_s'], 0)} |"
+            )
+    llm = report["llm"]
+    lines += [
+        "",
+        "## LLM",
+        "",
+        f"Model `{report['llm_model']}`: {llm['requests']} requests, {llm['tokens']:,} tokens, "
+        f"${llm['cost_usd']:.4f}"
+        + (
+            " (replay of stored hand-written reference replies)"
+            if report["llm_model"] == "replay"
+            else ""
+        )
+        + ".",
+        "",
+    ]
+    errors = [c for c in report["candidates"] if c.get("error")]
+    if errors:
+        lines += ["## Rejected or failed candidates", ""]
+        lines += [f"- {c['id']}: {c['error']}" for c in errors]
+        lines.append("")
+    plots = Path(report["run_dir"]) / "plots"
+    if plots.is_dir():
+        lines += ["## Plots", ""]
+        lines += [f"![{p.stem}](plots/{p.name})" for p in sorted(plots.glob("*.png"))]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def write_plots(run_dir: str | Path) -> list[Path]:
+    """Write PNG plots: success vs env steps, progress traces of the selected policy.
+
+    Returns:
+        The files written.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run = Path(run_dir)
+    out = run / "plots"
+    out.mkdir(exist_ok=True)
+    written = []
+    fig, ax = plt.subplots(figsize=(7, 4))
+    any_curve = False
+    for group in ("candidates", "baselines"):
+        for job in sorted((run / group).glob("*")) if (run / group).is_dir() else []:
+            curve = [p for p in _curve(job) if p.get("success") is not None]
+            if not curve:
+                continue
+            any_curve = True
+            label = job.name if group == "candidates" else f"baseline: {job.name}"
+            ax.plot(
+                [p["env_steps"] for p in curve],
+                [p["success"] for p in curve],
+                label=label,
+                linestyle="-" if group == "candidates" else "--",
+            )
+    if any_curve:
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("training success (rolling)")
+        ax.set_ylim(-0.02, 1.02)
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        path = out / "success_vs_steps.png"
+        fig.savefig(path, dpi=100)
+        written.append(path)
+    plt.close(fig)
+
+    selection = _maybe(run / "selection.json") or {}
+    sel = selection.get("selected")
+    ev = _maybe(run / "candidates" / str(sel) / "eval.json") if sel else None
+    if ev and ev.get("traces"):
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for i, trace in enumerate(ev["traces"]):
+            if not trace:
+                continue
+            width = len(trace[0])
+            for v in range(width):
+                ax.plot([row[v] for row in trace], label=f"ep {i} var {v}", alpha=0.8)
+        ax.set_xlabel("step")
+        ax.set_ylabel("progress value")
+        ax.set_title(f"progress traces of the selected policy ({sel})")
+        ax.legend(fontsize=7, ncol=2)
+        fig.tight_layout()
+        path = out / "progress_traces.png"
+        fig.savefig(path, dpi=100)
+        written.append(path)
+        plt.close(fig)
+    return written
+
+
+def write_report(run_dir: str | Path) -> dict[str, Any]:
+    """Build and write ``report.json``, ``report.md`` and ``plots/``.
+
+    Returns:
+        The report dict.
+    """
+    run = Path(run_dir)
+    write_plots(run)
+    report = build_report(run)
+    write_json(run / "report.json", report)
+    write_text(run / "report.md", render_markdown(report))
+    return report
