@@ -20,7 +20,7 @@ $(STAMP): pyproject.toml plugins/minigrid/pyproject.toml plugins/mujoco/pyprojec
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	# The CPU build of torch first (an unpinned torch pulls a multi-GB CUDA build).
 	$(PIP) install -q "torch==2.13.0"
-	$(PIP) install -q -e ".[dev,docs]" -e plugins/minigrid -e plugins/mujoco
+	$(PIP) install -q -e ".[dev,docs,ray]" -e plugins/minigrid -e plugins/mujoco
 	touch $(STAMP)
 
 install: $(STAMP)

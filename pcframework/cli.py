@@ -203,11 +203,11 @@ def check(
     seed: Annotated[int, typer.Option(help="rollout seed")] = 0,
 ) -> None:
     """Check a program and print the value ranges it gives on random rollouts."""
+    source = _read_program(program)
     from pcframework.pipeline import collect_probe_states
     from pcframework.program import compile_program, smoke_test
     from pcframework.registry import domain_of, get_task
 
-    source = _read_program(program)
     t = get_task(task)
     dom = domain_of(t)
     prog = compile_program(source, dom.feature_library(t).functions, kind=kind)

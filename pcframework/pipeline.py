@@ -218,6 +218,8 @@ def plan(config: RunConfig) -> dict[str, Any]:
     from pcframework.train.select import halving_cost, halving_schedule
 
     task = get_task(config.task)
+    _check_baselines(config.baselines)
+    config.reward.resolved()
     train = _training_settings(config, task)
     k = config.program.samples
     steps = train["steps"]
