@@ -188,9 +188,15 @@ def generate(
 
 
 def _read_program(path: Path) -> str:
+    """Read a program file; a non-``.py`` file is an LLM reply and must hold a code block."""
     if not path.is_file():
         raise ConfigError(f"program file {path} not found")
-    return path.read_text(encoding="utf-8")
+    text = path.read_text(encoding="utf-8")
+    if path.suffix != ".py":
+        from pcframework.program import extract_source
+
+        text = extract_source(text)
+    return text
 
 
 @app.command()

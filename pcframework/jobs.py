@@ -136,7 +136,7 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
     algo_cls = algorithm_class(payload["algo"])
     if (ckpt / "model.zip").is_file():
         model = algo_cls.load(ckpt / "model.zip", env=venv, device=payload.get("device", "cpu"))
-        venv.load(ckpt / "reward_state.pkl")
+        venv.load(ckpt / "reward_state.npz")
         tracker_state = pickle.loads((ckpt / "tracker.pkl").read_bytes())
         _truncate_curve(metrics, int(model.num_timesteps))
     else:
@@ -180,7 +180,7 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
         tmp = out / "checkpoint.tmp"
         tmp.mkdir(exist_ok=True)
         model.save(tmp / "model.zip")
-        venv.save(tmp / "reward_state.pkl")
+        venv.save(tmp / "reward_state.npz")
         state = {
             "window": list(tracker.window),
             "episodes": tracker.episodes,
@@ -208,7 +208,7 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
         )
     save_checkpoint()
     model.save(out / "model.zip")
-    venv.save(out / "reward_state.pkl")
+    venv.save(out / "reward_state.npz")
     curve = _read_curve(metrics)
     stats = venv.stats() if hasattr(venv, "stats") else {}
     venv.close()

@@ -89,14 +89,25 @@ def discover(group: str) -> list[PluginSpec]:
     return sorted(specs, key=lambda s: s.name)
 
 
+def _one_line(exc: BaseException) -> str:
+    """Describe ``exc`` on one line; a pydantic error by its first failing field."""
+    from pydantic import ValidationError
+
+    if isinstance(exc, ValidationError) and exc.error_count():
+        first = exc.errors()[0]
+        loc = ".".join(str(part) for part in first.get("loc", ()))
+        more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+        return f"{exc.title}.{loc}: {first.get('msg', '')}{more}".replace("\n", " ")
+    lines = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {lines[0]}" if lines else type(exc).__name__
+
+
 def _load(spec: PluginSpec) -> Any:
     try:
         ep = metadata.EntryPoint(name=spec.name, value=spec.value, group=spec.group)
         return ep.load()
     except Exception as exc:  # any import error of a plugin is the plugin's fault
-        raise PluginLoadError(
-            f"cannot load {spec.where()}: {type(exc).__name__}: {exc}".splitlines()[0]
-        ) from exc
+        raise PluginLoadError(f"cannot load {spec.where()}: {_one_line(exc)}") from exc
 
 
 def _validate_domain(obj: Any, spec: PluginSpec) -> Domain:
@@ -115,9 +126,7 @@ def _validate_domain(obj: Any, spec: PluginSpec) -> Domain:
             if not isinstance(task, Task):
                 raise TypeError(f"task {task!r} is not a pcframework Task")
     except Exception as exc:
-        raise PluginLoadError(
-            f"invalid task spec in {spec.where()}: {exc}".splitlines()[0]
-        ) from exc
+        raise PluginLoadError(f"invalid task spec in {spec.where()}: {_one_line(exc)}") from exc
     return domain
 
 

@@ -7,7 +7,7 @@ Layout (DESIGN.md)::
         prompts/ replies/    what was sent to and received from the LLM
         programs/            each candidate's source and check result
         llm/ledger.jsonl     tokens and cost per request
-        candidates/<id>/     metrics.jsonl, progress.json, model.zip, reward_state.pkl,
+        candidates/<id>/     metrics.jsonl, progress.json, model.zip, reward_state.npz,
                              checkpoint/, tb/ (TensorBoard), result.json
         baselines/<name>/    the same for each baseline
         state.json           which stages are done (for --resume)

@@ -1,0 +1,67 @@
+"""A test domain: MiniGrid with replies chosen by the test (importable by spawned workers)."""
+
+from __future__ import annotations
+
+from pcf_minigrid.domain import MiniGridDomain
+
+from pcframework.domain import ReferenceReply, Task
+
+GOOD = """This is a hand-written reference reply for tests.
+
+```python
+VARIABLES = [
+    {"name": "has_key", "direction": "increasing", "range": [0, 1]},
+    {"name": "dist_key", "direction": "decreasing"},
+]
+
+def progress(state):
+    key = find_object(state, "key")
+    has = is_carrying(state, "key")
+    d = 0 if (has or key is None) else path_distance(state, key["pos"], "open")
+    return (1.0 if has else 0.0, float(d))
+```
+"""
+
+# Passes the smoke test (probe rollouts are short) but raises once an episode runs long.
+FAILS_IN_TRAINING = """This is a hand-written reference reply for tests: it breaks mid-training.
+
+```python
+VARIABLES = [
+    {"name": "steps", "direction": "increasing"},
+    {"name": "heading", "direction": "increasing"},
+]
+
+def progress(state):
+    if state["step_count"] > 40:
+        return (1.0 / 0.0, 0.0)
+    return (float(state["step_count"]), float(state["agent_dir"]))
+```
+"""
+
+
+class ScriptedMiniGrid(MiniGridDomain):
+    """MiniGrid whose replay replies are the given list."""
+
+    name = "minigrid-test"
+    version = "0.0.1"
+
+    def __init__(self, replies: list[str]) -> None:
+        self._replies = replies
+
+    def tasks(self) -> list[Task]:
+        base = super().tasks()
+        out = []
+        for t in base:
+            if t.id == "doorkey-5x5":
+                training = t.training.model_copy(
+                    update={
+                        "n_envs": 4,
+                        "total_steps": 1024,
+                        "hyperparams": {**t.training.hyperparams, "n_steps": 64, "batch_size": 128},
+                    }
+                )
+                out.append(t.model_copy(update={"training": training}))
+        return out
+
+    def reference_replies(self, task: Task) -> list[ReferenceReply]:
+        return [ReferenceReply(text=r, note=f"scripted-{i}") for i, r in enumerate(self._replies)]
