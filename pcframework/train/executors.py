@@ -42,7 +42,22 @@ class Executor(Protocol):
         ...
 
 
-def _child(fn: JobFn, payload: dict[str, Any], out: Any) -> None:
+def _exit_with_parent(parent: int) -> None:
+    """End this worker when the parent process is gone (killed runs leave no orphans)."""
+    import threading
+
+    def watch() -> None:
+        while True:
+            if os.getppid() != parent:
+                os._exit(1)
+            time.sleep(1.0)
+
+    threading.Thread(target=watch, daemon=True, name="pcf-parent-watch").start()
+
+
+def _child(fn: JobFn, payload: dict[str, Any], out: Any, parent: int | None = None) -> None:
+    if parent is not None:
+        _exit_with_parent(parent)
     try:
         result = fn(payload)
     except BaseException as exc:  # noqa: BLE001 - report everything to the parent
@@ -74,11 +89,32 @@ class LocalExecutor:
         results: list[dict[str, Any] | None] = [None] * len(payloads)
         pending = list(range(len(payloads)))
         running: dict[int, tuple[Any, Any]] = {}
+        try:
+            self._loop(ctx, fn, payloads, results, pending, running, poll)
+        finally:  # interrupted: stop the workers; their checkpoints allow a resume
+            for proc, _ in running.values():
+                if proc.is_alive():
+                    proc.terminate()
+                    proc.join(timeout=10)
+        return [r if r is not None else {"status": "failed", "error": "no result"} for r in results]
+
+    def _loop(
+        self,
+        ctx: Any,
+        fn: JobFn,
+        payloads: Sequence[dict[str, Any]],
+        results: list[dict[str, Any] | None],
+        pending: list[int],
+        running: dict[int, tuple[Any, Any]],
+        poll: PollFn | None,
+    ) -> None:
         while pending or running:
             while pending and len(running) < self.workers:
                 i = pending.pop(0)
                 q = ctx.Queue()
-                proc = ctx.Process(target=_child, args=(fn, payloads[i], q), daemon=False)
+                proc = ctx.Process(
+                    target=_child, args=(fn, payloads[i], q, os.getpid()), daemon=False
+                )
                 proc.start()
                 running[i] = (proc, q)
             for i, (proc, q) in list(running.items()):
@@ -101,7 +137,6 @@ class LocalExecutor:
             time.sleep(0.25)
         if poll is not None:
             poll()
-        return [r if r is not None else {"status": "failed", "error": "no result"} for r in results]
 
 
 class RayExecutor:

@@ -1,4 +1,5 @@
 import os
+from pathlib import Path
 import signal
 
 from pcframework.train.executors import LocalExecutor
@@ -27,3 +28,50 @@ def test_a_killed_or_raising_job_fails_alone():
     assert out[1]["status"] == "failed" and "exit code -9" in out[1]["error"]
     assert out[2]["status"] == "failed" and out[2]["error"] == "RuntimeError: boom"
     assert out[3] == {"status": "ok", "value": 3}
+
+
+def _sleep_forever(payload):
+    import time
+
+    Path(payload["pidfile"]).write_text(str(os.getpid()))
+    time.sleep(600)
+    return {"status": "ok"}
+
+
+def test_workers_exit_when_the_parent_is_killed(tmp_path):
+    """A SIGKILLed run leaves no orphan trainers writing into its run directory."""
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "parent.py"
+    pidfile = tmp_path / "worker.pid"
+    script.write_text(
+        "import sys, time\n"
+        f"sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
+        "from test_executors import _sleep_forever\n"
+        "from pcframework.train.executors import LocalExecutor\n"
+        "if __name__ == '__main__':\n"
+        f"    LocalExecutor(1).map(_sleep_forever, [{{'pidfile': {str(pidfile)!r}}}])\n"
+    )
+    parent = subprocess.Popen([sys.executable, str(script)])
+    deadline = time.time() + 60
+    child = None
+    while time.time() < deadline and child is None:
+        if pidfile.is_file() and pidfile.read_text():
+            child = int(pidfile.read_text())
+        time.sleep(0.2)
+    assert child is not None
+    time.sleep(1.0)  # let the worker import and start its watch thread
+    os.kill(parent.pid, signal.SIGKILL)
+    parent.wait()
+    deadline = time.time() + 20
+    while time.time() < deadline:
+        try:
+            os.kill(child, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.2)
+    else:
+        os.kill(child, signal.SIGKILL)
+        raise AssertionError("worker outlived its parent")

@@ -161,3 +161,28 @@ def test_sigkill_mid_training_then_resume_completes(tmp_path):
         for line in (run_dir / "candidates/c0/metrics.jsonl").read_text().splitlines()
     ]
     assert steps == sorted(steps) and len(steps) == len(set(steps))
+
+
+def test_successive_halving_spends_less_than_best_of_k(tmp_path):
+    cfg = tiny_config(
+        tmp_path,
+        program={"samples": 4, "probe_episodes": 2, "probe_steps": 32},
+        selection={"method": "halving", "window_episodes": 10},
+        training={"steps": 1024, "n_envs": 4, "hyperparams": {"n_steps": 32, "batch_size": 64}},
+    )
+    result = pcf.run("minigrid/doorkey-5x5", cfg)
+    report = result.report
+    trained = [c for c in report["candidates"] if c["status"] == "ok"]
+    assert len(trained) >= 3, report["candidates"]
+    selection = json.loads((result.run_dir / "selection.json").read_text())
+    rounds = selection["rounds"]
+    assert [len(r["trained"]) for r in rounds][0] == len(trained)
+    assert len(rounds[-1]["trained"]) == 1
+    assert rounds[-1]["until_steps"] == 1024
+    assert selection["selected"] == rounds[-1]["trained"][0]
+    winner = next(c for c in report["candidates"] if c["id"] == selection["selected"])
+    assert winner["env_steps"] >= 1024
+    losers = [c for c in trained if c["id"] != winner["id"]]
+    assert all(c["env_steps"] < 1024 for c in losers)
+    assert report["selection_env_steps"] < report["best_of_k_env_steps"]
+    assert "best-of-K at the full budget would cost" in (result.run_dir / "report.md").read_text()
