@@ -583,8 +583,6 @@ def _halving(
         for p in cand_payloads.values():
             if p["job_id"] in alive:
                 p["until_steps"] = rnd.until_steps
-    if not base_payloads or len(rounds) == 0:
-        return results, log
     return results, log
 
 
