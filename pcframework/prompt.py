@@ -1,0 +1,310 @@
+"""Prompt rendering: a Jinja environment over a template search path -> chat messages.
+
+Templates are looked up in this order: the user's directories (those passed
+in, then those in the ``PCF_PROMPT_DIRS`` environment variable, separated by
+``os.pathsep``), the domain plugin's ``prompt_dirs()``, then the packaged
+defaults (``pcframework.templates``, shipped in the wheel). A file of the same
+name earlier in the path replaces the later one. To change only one section,
+extend the packaged template, which is always reachable under the ``default/``
+prefix (the domain's own templates are under ``domain/``)::
+
+    {% extends "default/progress.j2" %}
+    {% block guidelines %}## Guidelines
+    - Use exactly two variables.
+    {% endblock %}
+
+Templates (see ``docs/prompts.md``): ``system.j2`` (system message),
+``progress.j2`` (progress program), ``reward.j2`` (Eureka-style dense reward),
+``repair.j2`` (the request after a failed check), and ``_layout.j2`` (the shared
+sections: ``intro``, ``task``, ``state``, ``library``, ``format``,
+``guidelines``, ``notes``). Rendering uses ``StrictUndefined``: a misspelt
+variable is an error, not an empty string.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import jinja2
+
+from pcframework.domain import Domain, Task
+from pcframework.errors import PromptError
+
+__all__ = [
+    "KINDS",
+    "build_environment",
+    "format_section",
+    "messages_as_text",
+    "packaged_template_dir",
+    "render_messages",
+    "render_repair",
+    "search_path",
+]
+
+#: Program kinds and the entry function each one defines.
+KINDS: dict[str, str] = {"progress": "progress", "reward": "reward"}
+
+
+def packaged_template_dir() -> Path:
+    """The folder of the packaged default templates."""
+    return Path(str(importlib.resources.files("pcframework.templates")))
+
+
+def search_path(domain: Domain | None = None, user_dirs: Sequence[Path | str] = ()) -> list[Path]:
+    """The template search path: user dirs, then the domain's, then the packaged defaults.
+
+    Args:
+        domain: The domain plugin whose ``prompt_dirs()`` are searched.
+        user_dirs: User template folders, searched first; the folders listed in
+            ``PCF_PROMPT_DIRS`` follow them.
+
+    Returns:
+        Existing folders in search order.
+
+    Raises:
+        PromptError: A user directory does not exist.
+    """
+    dirs: list[Path] = []
+    for d in user_dirs:
+        p = Path(d).expanduser()
+        if not p.is_dir():
+            raise PromptError(f"template directory {p} does not exist; fix the prompt dir option")
+        dirs.append(p)
+    for d in os.environ.get("PCF_PROMPT_DIRS", "").split(os.pathsep):
+        if not d.strip():
+            continue
+        p = Path(d.strip()).expanduser()
+        if not p.is_dir():
+            raise PromptError(f"template directory {p} does not exist; fix PCF_PROMPT_DIRS")
+        dirs.append(p)
+    if domain is not None:
+        dirs.extend(Path(d) for d in domain.prompt_dirs() if Path(d).is_dir())
+    dirs.append(packaged_template_dir())
+    return dirs
+
+
+def build_environment(
+    domain: Domain | None = None, user_dirs: Sequence[Path | str] = ()
+) -> jinja2.Environment:
+    """Build the Jinja environment over the search path.
+
+    Args:
+        domain: The domain plugin (its templates are also under ``domain/``).
+        user_dirs: User template folders.
+
+    Returns:
+        An environment with ``StrictUndefined`` and the ``default/`` and
+        ``domain/`` prefixes.
+    """
+    packaged = jinja2.FileSystemLoader(str(packaged_template_dir()))
+    domain_dirs = [str(d) for d in (domain.prompt_dirs() if domain is not None else [])]
+    prefixes: dict[str, jinja2.BaseLoader] = {"default": packaged}
+    if domain_dirs:
+        prefixes["domain"] = jinja2.FileSystemLoader(domain_dirs)
+    loader = jinja2.ChoiceLoader(
+        [
+            jinja2.FileSystemLoader([str(d) for d in search_path(domain, user_dirs)]),
+            jinja2.PrefixLoader(prefixes),
+        ]
+    )
+    return jinja2.Environment(
+        loader=loader,
+        undefined=jinja2.StrictUndefined,
+        autoescape=False,
+        keep_trailing_newline=False,
+        trim_blocks=False,
+        lstrip_blocks=False,
+    )
+
+
+_REWARD_FORMAT = """\
+Reply with one fenced ```python block that defines, at the top level:
+
+1. `def reward(state):` which returns one finite number, the dense reward of the state.
+
+Rules: no imports, classes, `global`, `with`, `yield`, `try/finally` or bare `except`; \
+use only the provided helpers, `np` and `math`; do not modify `state`.
+
+Example:
+
+```python
+def reward(state):
+    ...
+    return -0.1 * dist_to_goal + 0.5 * has_key
+```"""
+
+
+def format_section(kind: str = "progress") -> str:
+    """The "Output format" section for a program kind.
+
+    For ``progress`` it is rendered by :meth:`Declaration.format_section` from
+    the same pydantic model the checker validates ``VARIABLES`` with. A reward
+    program has no declaration; its section states the one rule the checker
+    applies to it (one finite number).
+
+    Args:
+        kind: ``"progress"`` or ``"reward"``.
+
+    Returns:
+        Markdown text.
+    """
+    _check_kind(kind)
+    if kind == "progress":
+        # The one sanctioned reach into the checker: the format section is rendered
+        # from the model that validates VARIABLES (DESIGN.md), imported lazily.
+        from pcframework.program.schema import Declaration
+
+        return Declaration.format_section()
+    return _REWARD_FORMAT
+
+
+def _check_kind(kind: str) -> None:
+    if kind not in KINDS:
+        raise PromptError(f"unknown program kind {kind!r}; use one of {', '.join(KINDS)}")
+
+
+def _context(
+    task: Task, domain: Domain, kind: str, extra: Mapping[str, Any] | None
+) -> dict[str, Any]:
+    try:
+        fields = list(domain.state_fields(task))
+        helpers = domain.feature_library(task).describe()
+    except NotImplementedError:
+        raise PromptError(
+            f"domain {domain.name!r} does not implement state_fields() or feature_library()"
+        ) from None
+    return {
+        "task": task,
+        "domain": domain,
+        "kind": kind,
+        "entry": KINDS[kind],
+        "state_fields": fields,
+        "helpers": helpers,
+        "format_section": format_section(kind),
+        "extra": dict(extra or {}),
+    }
+
+
+def _render(env: jinja2.Environment, name: str, context: Mapping[str, Any]) -> str:
+    try:
+        template = env.get_template(name)
+        text = template.render(**context)
+    except jinja2.TemplateNotFound as exc:
+        raise PromptError(
+            f"prompt template {exc.name!r} not found (needed by {name!r}); "
+            "check the template search path"
+        ) from None
+    except jinja2.TemplateSyntaxError as exc:
+        where = exc.filename or exc.name or name
+        raise PromptError(f"template {where}:{exc.lineno}: {exc.message}") from None
+    except jinja2.UndefinedError as exc:
+        raise PromptError(f"template {name!r}: {exc.message}; fix the variable name") from None
+    return _tidy(text)
+
+
+def _tidy(text: str) -> str:
+    """Strip trailing spaces and collapse runs of blank lines to one."""
+    out: list[str] = []
+    for line in text.splitlines():
+        line = line.rstrip()
+        if not line and (not out or not out[-1]):
+            continue
+        out.append(line)
+    while out and not out[-1]:
+        out.pop()
+    return "\n".join(out) + "\n"
+
+
+def render_messages(
+    task: Task,
+    domain: Domain,
+    *,
+    kind: str = "progress",
+    user_dirs: Sequence[Path] = (),
+    extra: Mapping[str, Any] | None = None,
+) -> list[dict[str, str]]:
+    """Render the chat messages that ask for a program.
+
+    Args:
+        task: The task.
+        domain: Its domain plugin (state fields, feature library, templates).
+        kind: ``"progress"`` (ProgressCounts) or ``"reward"`` (Eureka-style).
+        user_dirs: User template folders searched first.
+        extra: Extra template variables (``extra.notes`` is rendered as a Notes
+            section by the default layout).
+
+    Returns:
+        ``[{"role": "system", ...}, {"role": "user", ...}]``.
+
+    Raises:
+        PromptError: A template is missing, has a syntax error or uses an
+            undefined variable, or ``kind`` is unknown.
+    """
+    _check_kind(kind)
+    env = build_environment(domain, user_dirs)
+    context = _context(task, domain, kind, extra)
+    return [
+        {"role": "system", "content": _render(env, "system.j2", context)},
+        {"role": "user", "content": _render(env, f"{kind}.j2", context)},
+    ]
+
+
+def render_repair(
+    messages: Sequence[Mapping[str, str]],
+    reply: str,
+    error: str,
+    *,
+    task: Task,
+    domain: Domain,
+    kind: str = "progress",
+    user_dirs: Sequence[Path] = (),
+    error_type: str = "error",
+    extra: Mapping[str, Any] | None = None,
+) -> list[dict[str, str]]:
+    """Extend a conversation with the rejected reply and a repair request.
+
+    Args:
+        messages: The conversation so far.
+        reply: The assistant reply that was rejected.
+        error: The one-line error, as the checker wrote it for the LLM.
+        task: The task.
+        domain: Its domain plugin.
+        kind: ``"progress"`` or ``"reward"``.
+        user_dirs: User template folders searched first.
+        error_type: The error's class name, e.g. ``"ProgramRuntimeError"``.
+        extra: Extra template variables.
+
+    Returns:
+        ``messages + [assistant reply, user repair request]``.
+
+    Raises:
+        PromptError: The repair template fails to render.
+    """
+    _check_kind(kind)
+    env = build_environment(domain, user_dirs)
+    context = _context(task, domain, kind, extra)
+    context.update({"error": error, "error_type": error_type, "reply": reply})
+    request = _render(env, "repair.j2", context)
+    out = [{"role": str(m["role"]), "content": str(m["content"])} for m in messages]
+    out.append({"role": "assistant", "content": reply})
+    out.append({"role": "user", "content": request})
+    return out
+
+
+def messages_as_text(messages: Sequence[Mapping[str, str]]) -> str:
+    """Render chat messages as plain text (what ``pcf prompt`` prints).
+
+    Args:
+        messages: Chat messages.
+
+    Returns:
+        Each message under a ``=== role ===`` header.
+    """
+    parts = []
+    for m in messages:
+        parts.append(f"=== {m['role']} ===\n{str(m['content']).rstrip()}\n")
+    return "\n".join(parts)
