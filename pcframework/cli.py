@@ -145,7 +145,7 @@ def generate(
     """Ask the LLM for K programs, check them, and write them to a run directory."""
     from pcframework.config import dump_config
     from pcframework.llm import Ledger, make_client
-    from pcframework.pipeline import collect_probe_states
+    from pcframework.pipeline import _replies, collect_probe_states
     from pcframework.program.synthesize import synthesize
     from pcframework.registry import domain_of, get_task
     from pcframework.runs import RunDir, write_text
@@ -161,7 +161,8 @@ def generate(
         dom, t, episodes=cfg.program.probe_episodes, steps=cfg.program.probe_steps, seed=cfg.seed
     )
     ledger = Ledger(rd.path / "llm" / "ledger.jsonl")
-    client = make_client(cfg.llm, replies=[r.text for r in dom.reference_replies(t)], ledger=ledger)
+    replies = [r.text for r in _replies(dom, t, kind)]
+    client = make_client(cfg.llm, replies=replies, ledger=ledger)
     cands = synthesize(
         t,
         dom,
@@ -174,8 +175,6 @@ def generate(
         tick_budget=cfg.program.tick_budget,
     )
     for c in cands:
-        if c.source is not None:
-            write_text(rd.programs / f"{c.id}.py", c.source)
         dup = f" (duplicate of {c.duplicate_of})" if c.duplicate_of else ""
         names = ", ".join(v.name for v in c.variables)
         err = "" if c.status == "ok" else f": {c.attempts[-1].error if c.attempts else ''}"

@@ -40,6 +40,7 @@ class LLMConfig(_Model):
         temperature: Sampling temperature.
         timeout_s: Per-request timeout.
         max_retries: Retries on rate limits, server errors and timeouts.
+        retry_backoff_s: First backoff between retries; it doubles each retry.
         cache: Use the on-disk reply cache.
         cache_dir: Where the cache lives (default: ``~/.cache/pcframework/llm``).
         max_tokens: Reply length cap.
@@ -50,6 +51,7 @@ class LLMConfig(_Model):
     temperature: float = Field(default=0.8, ge=0, le=2)
     timeout_s: float = Field(default=120.0, gt=0)
     max_retries: int = Field(default=3, ge=0)
+    retry_backoff_s: float = Field(default=1.0, ge=0)
     cache: bool = True
     cache_dir: str | None = None
     max_tokens: int = Field(default=2048, gt=0)

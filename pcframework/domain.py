@@ -232,16 +232,24 @@ class Domain:
         """Return the helpers a progress program for ``task`` may call."""
         return FeatureLibrary()
 
-    def reference_replies(self, task: Task) -> list[ReferenceReply]:
-        """Return stored replies for the replay LLM.
+    def reference_replies(self, task: Task, kind: str = "progress") -> list[ReferenceReply]:
+        """Return stored replies for the replay LLM, in the order replay hands them out.
 
-        The default reads ``replies/<task id>/*.md`` next to the module that
-        defines the domain class.
+        The default reads ``replies/<task id>/*.md`` (progress programs) or
+        ``replies/<task id>/reward/*.md`` (``kind="reward"``: dense reward
+        programs for the Eureka-style baseline) next to the module that defines
+        the domain class, sorted by file name.
+
+        Args:
+            task: The task.
+            kind: ``"progress"`` or ``"reward"``.
         """
         module = inspect.getmodule(type(self))
         if module is None or not getattr(module, "__file__", None):
             return []
         folder = Path(module.__file__).parent / "replies" / task.id
+        if kind == "reward":
+            folder = folder / "reward"
         replies = []
         for path in sorted(folder.glob("*.md")):
             text = path.read_text(encoding="utf-8")

@@ -704,4 +704,4 @@ def make_client(
                 "pass --model NAME to ask a real LLM"
             )
         return ReplayClient(replies, ledger=ledger, recorded=recorded)
-    return LiteLLMClient(config, ledger=ledger, cache=cache)
+    return LiteLLMClient(config, ledger=ledger, cache=cache, backoff_s=config.retry_backoff_s)

@@ -492,7 +492,7 @@ def _synthesis_stage(
         seed=config.seed,
     )
     ledger = Ledger(rd.path / "llm" / "ledger.jsonl")
-    replies = [r.text for r in domain.reference_replies(task)]
+    replies = [r.text for r in _replies(domain, task, "progress")]
     client = make_client(config.llm, replies=replies, ledger=ledger)
     say(f"asking {config.llm.model} for {config.program.samples} progress programs")
     cands = synthesize(
@@ -507,9 +507,7 @@ def _synthesis_stage(
         tick_budget=config.program.tick_budget,
     )
     summary = []
-    for c in cands:
-        if c.source is not None:
-            write_text(rd.programs / f"{c.id}.py", c.source)
+    for c in cands:  # synthesize wrote programs/<id>.py and <id>.json
         summary.append(
             {
                 "id": c.id,
@@ -648,11 +646,7 @@ def _baseline_program(
         seed=config.seed,
     )
     ledger = Ledger(rd.path / "llm" / "ledger.jsonl")
-    replies = (
-        [r.text for r in domain.reference_replies(task, kind="reward")]
-        if _takes_kind(domain)
-        else []
-    )
+    replies = [r.text for r in _replies(domain, task, "reward")]
     client = make_client(config.llm, replies=replies, ledger=ledger)
     try:
         cands = synthesize(
@@ -676,10 +670,13 @@ def _baseline_program(
     return ok.source, "reward"
 
 
-def _takes_kind(domain: Domain) -> bool:
+def _replies(domain: Domain, task: Task, kind: str) -> list[Any]:
+    """The domain's stored replies of ``kind`` (older plugins have progress replies only)."""
     import inspect
 
-    return "kind" in inspect.signature(domain.reference_replies).parameters
+    if "kind" in inspect.signature(domain.reference_replies).parameters:
+        return list(domain.reference_replies(task, kind=kind))
+    return list(domain.reference_replies(task)) if kind == "progress" else []
 
 
 # -- one training (pcf train) -------------------------------------------------
