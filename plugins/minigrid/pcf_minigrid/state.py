@@ -1,0 +1,184 @@
+"""The state snapshot a MiniGrid progress program receives, and its description.
+
+:func:`snapshot` builds a fresh dict from ``env.unwrapped`` on every call: plain
+ints, strings, tuples, new lists and dicts, and new read-only numpy arrays. It
+never holds a reference to the environment's own grid, objects or lists.
+"""
+
+from __future__ import annotations
+
+import zlib
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from minigrid.core.constants import DIR_TO_VEC, OBJECT_TO_IDX
+
+from pcframework.domain import StateField
+from pcframework.errors import DomainError
+
+__all__ = ["STATE_FIELDS", "snapshot", "state_fields"]
+
+_EMPTY = OBJECT_TO_IDX["empty"]
+_TYPE_IDX = dict(OBJECT_TO_IDX)
+_WALL = OBJECT_TO_IDX["wall"]  # types above it are objects (floor, door, key, ...)
+_DOOR_STATE = {(True, False): 0, (False, False): 1, (False, True): 2, (True, True): 0}
+
+STATE_FIELDS: tuple[StateField, ...] = (
+    StateField(
+        name="agent_pos",
+        type="tuple[int, int]",
+        shape="(2,)",
+        units="grid cells",
+        description="Agent position (x, y); x grows to the right, y grows downwards, (0, 0) "
+        "is the top-left corner (a wall).",
+    ),
+    StateField(
+        name="agent_dir",
+        type="int",
+        description="Direction the agent faces: 0 = right (+x), 1 = down (+y), 2 = left (-x), "
+        "3 = up (-y).",
+    ),
+    StateField(
+        name="front_pos",
+        type="tuple[int, int]",
+        shape="(2,)",
+        units="grid cells",
+        description="The cell right in front of the agent; pickup, drop and toggle act on it.",
+    ),
+    StateField(
+        name="carrying",
+        type="dict | None",
+        description='The carried object as {"type": str, "color": str}, or None. The agent '
+        "carries at most one object; a carried object is not in `objects`.",
+    ),
+    StateField(
+        name="objects",
+        type="list[dict]",
+        description='Every non-wall object on the grid, row by row from the top-left: {"type": '
+        'str ("key", "ball", "box", "door", "goal", "lava", "floor"), "color": str, "pos": '
+        '(x, y), "is_open": bool, "is_locked": bool (doors; False for other types), '
+        '"contains": None or {"type", "color"} (what a box hides)}. Opening a box replaces '
+        "it by its content.",
+    ),
+    StateField(
+        name="grid_size",
+        type="tuple[int, int]",
+        shape="(2,)",
+        units="grid cells",
+        description="Grid (width, height), outer walls included.",
+    ),
+    StateField(
+        name="cells",
+        type="numpy.ndarray[int8]",
+        shape="(width, height)",
+        description="Read-only cell types indexed cells[x, y]: 1 empty, 2 wall, 3 floor, 4 door, "
+        "5 key, 6 ball, 7 box, 8 goal, 9 lava (MiniGrid OBJECT_TO_IDX). The agent's own cell "
+        "shows what lies under it.",
+    ),
+    StateField(
+        name="cell_states",
+        type="numpy.ndarray[int8]",
+        shape="(width, height)",
+        description="Read-only door states indexed [x, y]: 0 open, 1 closed, 2 locked; 0 for "
+        "cells that are not doors.",
+    ),
+    StateField(
+        name="layout_key",
+        type="int",
+        description="A checksum of `cells` and `cell_states`: it changes when a door opens or an "
+        "object is picked up, moved or dropped, and not when only the agent moves.",
+    ),
+    StateField(
+        name="step_count",
+        type="int",
+        units="env steps",
+        description="Steps taken in the current episode.",
+    ),
+    StateField(
+        name="max_steps",
+        type="int",
+        units="env steps",
+        description="Episode step limit; the episode is truncated when step_count reaches it.",
+    ),
+    StateField(
+        name="mission",
+        type="str",
+        description='The mission text, e.g. "pick up the purple ball".',
+    ),
+)
+
+
+def state_fields() -> list[StateField]:
+    """The fields of :func:`snapshot`, in the order the prompt lists them."""
+    return list(STATE_FIELDS)
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)
+    return array
+
+
+def snapshot(env: gym.Env) -> dict[str, Any]:
+    """Build a fresh state dict from a MiniGrid environment (any wrapper depth).
+
+    Args:
+        env: A MiniGrid environment or a wrapper around one; it must have been reset.
+
+    Returns:
+        A new dict with the keys of :data:`STATE_FIELDS`.
+
+    Raises:
+        DomainError: If ``env`` is not a MiniGrid environment or was not reset.
+    """
+    base = env.unwrapped
+    grid = getattr(base, "grid", None)
+    if grid is None or getattr(base, "agent_pos", None) is None:
+        raise DomainError("snapshot needs a reset MiniGrid environment; call env.reset() first")
+    width, height = int(grid.width), int(grid.height)
+    cellsv = grid.grid
+    types = [_EMPTY if obj is None else _TYPE_IDX[obj.type] for obj in cellsv]
+    cell_states = np.zeros((height, width), dtype=np.int8)
+    objects: list[dict[str, Any]] = []
+    flat = np.frombuffer(bytes(types), dtype=np.int8)
+    for k in np.flatnonzero(flat > _WALL).tolist():
+        obj = cellsv[k]
+        kind = obj.type
+        is_open = bool(getattr(obj, "is_open", False))
+        is_locked = bool(getattr(obj, "is_locked", False))
+        y, x = divmod(k, width)
+        if kind == "door":
+            cell_states[y, x] = _DOOR_STATE[(is_open, is_locked)]
+        inner = obj.contains
+        objects.append(
+            {
+                "type": kind,
+                "color": str(obj.color),
+                "pos": (x, y),
+                "is_open": is_open,
+                "is_locked": is_locked,
+                "contains": None
+                if inner is None
+                else {"type": str(inner.type), "color": str(inner.color)},
+            }
+        )
+    cells = flat.reshape(height, width).T.copy()
+    cell_states = cell_states.T.copy()
+    ax, ay = (int(v) for v in base.agent_pos)
+    direction = int(base.agent_dir)
+    dx, dy = (int(v) for v in DIR_TO_VEC[direction])
+    held = base.carrying
+    return {
+        "agent_pos": (ax, ay),
+        "agent_dir": direction,
+        "front_pos": (ax + dx, ay + dy),
+        "carrying": None if held is None else {"type": str(held.type), "color": str(held.color)},
+        "objects": objects,
+        "grid_size": (width, height),
+        "cells": _read_only(cells),
+        "cell_states": _read_only(cell_states),
+        "layout_key": zlib.crc32(cells.tobytes() + cell_states.tobytes()),
+        "step_count": int(base.step_count),
+        "max_steps": int(base.max_steps),
+        "mission": str(base.mission),
+    }
