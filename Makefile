@@ -9,7 +9,7 @@ PCF    := $(VENV)/bin/pcf
 STAMP  := $(VENV)/.pcf-installed
 
 DEMO_TASK  ?= minigrid/doorkey-8x8
-DEMO_ARGS  ?= --samples 2 --steps 250000 --seeds 3 --episodes 20 --baselines sparse
+DEMO_ARGS  ?= --samples 2 --steps 300000 --seeds 3 --episodes 20 --baselines sparse
 
 export LITELLM_LOCAL_MODEL_COST_MAP := True
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
