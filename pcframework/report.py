@@ -286,6 +286,11 @@ def write_plots(run_dir: str | Path) -> list[Path]:
 
     selection = _maybe(run / "selection.json") or {}
     sel = selection.get("selected")
+    counts_file = run / "candidates" / str(sel) / "reward_state.npz" if sel else None
+    if counts_file is not None and counts_file.is_file():
+        path = _plot_bin_visits(counts_file, out / "bin_visits.png", str(sel), plt)
+        if path is not None:
+            written.append(path)
     ev = _maybe(run / "candidates" / str(sel) / "eval.json") if sel else None
     if ev and ev.get("traces"):
         fig, ax = plt.subplots(figsize=(7, 4))
@@ -305,6 +310,34 @@ def write_plots(run_dir: str | Path) -> list[Path]:
         written.append(path)
         plt.close(fig)
     return written
+
+
+def _plot_bin_visits(counts_file: Path, path: Path, label: str, plt: Any) -> Path | None:
+    """Bar chart of visits per bin key from a saved count table (global counts)."""
+    import numpy as np
+
+    with np.load(counts_file, allow_pickle=False) as data:
+        names = [n for n in data.files if n.endswith("counts/keys")]
+        if not names:
+            return None
+        prefix = names[0][: -len("keys")]
+        keys = data[prefix + "keys"]
+        counts = data[prefix + "counts"]
+    if keys.size == 0 or keys.ndim != 1:
+        return None
+    order = np.argsort(keys)
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.bar(np.arange(keys.size), counts[order], width=0.9)
+    ax.set_yscale("log")
+    ax.set_xlabel(f"bin key (sorted; {keys.size} distinct)")
+    ax.set_ylabel("visits")
+    ax.set_title(f"bin visits of the selected candidate ({label}) over its training")
+    if keys.size <= 40:
+        ax.set_xticks(np.arange(keys.size), [str(k) for k in keys[order]], fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def write_report(run_dir: str | Path) -> dict[str, Any]:

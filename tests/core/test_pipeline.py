@@ -81,6 +81,7 @@ def test_short_end_to_end_run_with_replay(tmp_path):
         "eval.json",
         "report.md",
         "plots/success_vs_steps.png",
+        "plots/bin_visits.png",
     ]:
         assert (run / rel).exists(), rel
     assert any((run / "prompts").iterdir()) and any((run / "replies").iterdir())
