@@ -46,6 +46,7 @@ class ScriptedMiniGrid(MiniGridDomain):
     version = "0.0.1"
 
     def __init__(self, replies: list[str]) -> None:
+        super().__init__()
         self._replies = replies
 
     def tasks(self) -> list[Task]:
@@ -63,5 +64,5 @@ class ScriptedMiniGrid(MiniGridDomain):
                 out.append(t.model_copy(update={"training": training}))
         return out
 
-    def reference_replies(self, task: Task) -> list[ReferenceReply]:
+    def reference_replies(self, task: Task, kind: str = "progress") -> list[ReferenceReply]:
         return [ReferenceReply(text=r, note=f"scripted-{i}") for i, r in enumerate(self._replies)]
