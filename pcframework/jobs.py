@@ -210,7 +210,8 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
     model.save(out / "model.zip")
     venv.save(out / "reward_state.npz")
     curve = _read_curve(metrics)
-    stats = venv.stats() if hasattr(venv, "stats") else {}
+    stats = venv.stats(reset_window=False) if hasattr(venv, "stats") else {}
+    per_rollout = [p["reward/mean_bonus"] for p in curve if "reward/mean_bonus" in p]
     venv.close()
     result = {
         "status": "ok",
@@ -222,6 +223,7 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
         "steps_to_50": _steps_to(curve, 0.5),
         "steps_to_90": _steps_to(curve, 0.9),
         "reward_stats": {k: v for k, v in stats.items() if isinstance(v, int | float | bool)},
+        "mean_bonus_per_step": float(sum(per_rollout) / len(per_rollout)) if per_rollout else None,
         "pid": os.getpid(),
     }
     write_json(out / "result.json", result)

@@ -187,3 +187,34 @@ def test_successive_halving_spends_less_than_best_of_k(tmp_path):
     assert all(c["env_steps"] < 1024 for c in losers)
     assert report["selection_env_steps"] < report["best_of_k_env_steps"]
     assert "best-of-K at the full budget would cost" in (result.run_dir / "report.md").read_text()
+
+
+def test_every_baseline_trains_at_the_same_budget_in_one_run(tmp_path):
+    baselines = ["sparse", "simhash", "dense-progress", "progress-delta", "llm-reward"]
+    cfg = tiny_config(
+        tmp_path,
+        program={"samples": 1, "probe_episodes": 2, "probe_steps": 16},
+        baselines=baselines,
+        training={"steps": 512, "n_envs": 4, "hyperparams": {"n_steps": 64, "batch_size": 128}},
+        eval={"seeds": 1, "episodes": 1},
+    )
+    result = pcf.run("minigrid/doorkey-5x5", cfg)
+    by_name = {b["name"]: b for b in result.report["baselines"]}
+    assert list(by_name) == baselines
+    for name, b in by_name.items():
+        assert b["status"] == "ok", (name, b["error"])
+        assert b["env_steps"] == result.report["candidates"][0]["env_steps"]
+        assert b["eval_success_mean"] is not None
+    # dense-progress and progress-delta reuse the selected program; llm-reward has its own
+    run = result.run_dir
+    assert (run / "llm-reward" / "reward.py").read_text().startswith("def reward(state)")
+
+    def mean_bonus(name):
+        return json.loads((run / "baselines" / name / "result.json").read_text())[
+            "mean_bonus_per_step"
+        ]
+
+    for name in ("simhash", "dense-progress", "progress-delta", "llm-reward"):
+        assert mean_bonus(name) != 0.0, name
+    assert mean_bonus("llm-reward") < 0.0  # the reference dense reward is a penalty
+    assert mean_bonus("sparse") == 0.0

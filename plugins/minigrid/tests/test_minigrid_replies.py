@@ -117,3 +117,25 @@ def test_check_domain_passes():
     report = check.check_domain(domain, rollout_steps=8, episodes=1, compiler=compiler)
     assert report.ok, report.format()
     assert len(report.tasks) == len(TASKS)
+
+
+def test_reward_replies_for_the_llm_reward_baseline_compile_and_run():
+    from pcf_minigrid import domain as minigrid_domain
+
+    from pcframework.program import compile_program
+
+    for task_id in ("doorkey-5x5", "doorkey-8x8", "doorkey-16x16"):
+        task = next(t for t in minigrid_domain.tasks() if t.id == task_id)
+        replies = minigrid_domain.reference_replies(task, kind="reward")
+        assert len(replies) == 1
+        assert replies[0].text.startswith("This is a hand-written reference reply")
+        helpers = minigrid_domain.feature_library(task).functions
+        program = compile_program(replies[0].text, helpers, kind="reward")
+        env = minigrid_domain.make_env(task)
+        env.reset(seed=3)
+        values = []
+        for _ in range(20):
+            (value,) = program(minigrid_domain.snapshot(env, task))
+            values.append(value)
+            env.step(env.action_space.sample())
+        assert all(-0.03 <= v <= 0.0 for v in values)
