@@ -1,6 +1,6 @@
 import os
-from pathlib import Path
 import signal
+from pathlib import Path
 
 from pcframework.train.executors import LocalExecutor
 
