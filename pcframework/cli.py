@@ -399,10 +399,12 @@ def eval_cmd(
     )
     p["eval_seeds"] = eval_seeds(cfg.seed, seeds or cfg.eval.seeds)
     p["eval_episodes"] = episodes or cfg.eval.episodes
+    p["eval_file"] = "reeval.json"  # the run's own evaluation stays as it was
     res = execute_job(p)
     if res.get("status") != "ok":
         raise ConfigError(f"evaluation failed: {res.get('error')}")
     typer.echo(f"{sel}: success {res['mean']:.3f} ± {res['std']:.3f} per seed {res['per_seed']}")
+    typer.echo(str(rd.job_dir(sel) / "reeval.json"))
 
 
 @app.command()

@@ -258,7 +258,7 @@ def _evaluate(payload: dict[str, Any]) -> dict[str, Any]:
         trace_episodes=3 if program is not None else 0,
     )
     data = {"status": "ok", "job_id": payload["job_id"], **result.to_dict()}
-    write_json(out / "eval.json", data)
+    write_json(out / payload.get("eval_file", "eval.json"), data)
     return data
 
 
@@ -293,7 +293,9 @@ def execute_job(payload: dict[str, Any]) -> dict[str, Any]:
     try:
         from pcframework.runs import write_json
 
-        name = "result.json" if payload["kind"] == "train" else "eval.json"
+        name = (
+            "result.json" if payload["kind"] == "train" else payload.get("eval_file", "eval.json")
+        )
         write_json(Path(payload["out_dir"]) / name, result)
     except OSError:
         pass

@@ -293,23 +293,40 @@ def write_plots(run_dir: str | Path) -> list[Path]:
             written.append(path)
     ev = _maybe(run / "candidates" / str(sel) / "eval.json") if sel else None
     if ev and ev.get("traces"):
-        fig, ax = plt.subplots(figsize=(7, 4))
-        for i, trace in enumerate(ev["traces"]):
-            if not trace:
-                continue
-            width = len(trace[0])
-            for v in range(width):
-                ax.plot([row[v] for row in trace], label=f"ep {i} var {v}", alpha=0.8)
-        ax.set_xlabel("step")
-        ax.set_ylabel("progress value")
-        ax.set_title(f"progress traces of the selected policy ({sel})")
-        ax.legend(fontsize=7, ncol=2)
-        fig.tight_layout()
-        path = out / "progress_traces.png"
-        fig.savefig(path, dpi=100)
-        written.append(path)
-        plt.close(fig)
+        path = _plot_traces(ev["traces"], run / "programs" / f"{sel}.json", out, str(sel), plt)
+        if path is not None:
+            written.append(path)
     return written
+
+
+def _plot_traces(
+    traces: list[list[list[float]]], program_json: Path, out: Path, label: str, plt: Any
+) -> Path | None:
+    """One panel per progress variable: its value along a few evaluation episodes."""
+    traces = [t for t in traces if t]
+    if not traces:
+        return None
+    width = len(traces[0][0])
+    names = [f"var {i}" for i in range(width)]
+    info = _maybe(program_json) or {}
+    declared = info.get("variables") or []
+    if len(declared) == width:
+        names = [f"{v['name']} ({v['direction']})" for v in declared]
+    fig, axes = plt.subplots(width, 1, figsize=(7, 1.6 * width + 0.6), sharex=True, squeeze=False)
+    for v in range(width):
+        ax = axes[v][0]
+        for i, trace in enumerate(traces):
+            ax.plot([row[v] for row in trace], label=f"episode {i}", alpha=0.85)
+        ax.set_ylabel(names[v], fontsize=8, rotation=0, ha="right", va="center")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_title(f"progress along evaluation episodes of the selected policy ({label})")
+    axes[0][0].legend(fontsize=7, loc="upper right")
+    axes[-1][0].set_xlabel("step")
+    fig.tight_layout()
+    path = out / "progress_traces.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def _plot_bin_visits(counts_file: Path, path: Path, label: str, plt: Any) -> Path | None:
