@@ -29,6 +29,7 @@ demo: $(STAMP)
 	$(PCF) run $(DEMO_TASK) $(DEMO_ARGS)
 
 test: $(STAMP)
+	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q
 	$(VENV)/bin/mkdocs build --strict -q -d $(VENV)/site
 
