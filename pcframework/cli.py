@@ -144,9 +144,7 @@ def generate(
 ) -> None:
     """Ask the LLM for K programs, check them, and write them to a run directory."""
     from pcframework.config import dump_config
-    from pcframework.llm import Ledger, make_client
-    from pcframework.pipeline import _replies, collect_probe_states
-    from pcframework.program.synthesize import synthesize
+    from pcframework.pipeline import ask_for_programs
     from pcframework.registry import domain_of, get_task
     from pcframework.runs import RunDir, write_text
 
@@ -154,25 +152,16 @@ def generate(
         config, task=task, model=model, api_base=api_base, samples=samples, seed=seed, out=out
     )
     t = get_task(task)
-    dom = domain_of(t)
     rd = RunDir.create(cfg.out, t.name)
     write_text(rd.config_path, dump_config(cfg))
-    probes = collect_probe_states(
-        dom, t, episodes=cfg.program.probe_episodes, steps=cfg.program.probe_steps, seed=cfg.seed
-    )
-    ledger = Ledger(rd.path / "llm" / "ledger.jsonl")
-    replies = [r.text for r in _replies(dom, t, kind)]
-    client = make_client(cfg.llm, replies=replies, ledger=ledger)
-    cands = synthesize(
+    cands, ledger = ask_for_programs(
         t,
-        dom,
-        client,
-        samples=cfg.program.samples,
-        repair_attempts=cfg.program.repair_attempts,
-        probe_states=probes,
+        domain_of(t),
+        cfg,
         kind=kind,
+        samples=cfg.program.samples,
         run_dir=rd.path,
-        tick_budget=cfg.program.tick_budget,
+        ledger_path=rd.path / "llm" / "ledger.jsonl",
     )
     for c in cands:
         dup = f" (duplicate of {c.duplicate_of})" if c.duplicate_of else ""

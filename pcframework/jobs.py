@@ -78,21 +78,11 @@ def _steps_to(curve: list[dict[str, Any]], threshold: float) -> int | None:
     return None
 
 
-def _read_curve(path: Path) -> list[dict[str, Any]]:
-    if not path.is_file():
-        return []
-    out = []
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:  # a line cut by a kill
-            continue
-    return out
-
-
 def _truncate_curve(path: Path, upto_steps: int) -> None:
     """Drop metric lines written after the checkpoint we resume from."""
-    kept = [p for p in _read_curve(path) if p.get("env_steps", 0) <= upto_steps]
+    from pcframework.runs import read_jsonl
+
+    kept = [p for p in read_jsonl(path) if p.get("env_steps", 0) <= upto_steps]
     path.write_text("".join(json.dumps(p) + "\n" for p in kept), encoding="utf-8")
 
 
@@ -103,7 +93,7 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
     from pcframework.program.schema import Variable
     from pcframework.reward import build_reward_stage
     from pcframework.reward.wrappers import RewardVecEnvWrapper
-    from pcframework.runs import write_json
+    from pcframework.runs import read_jsonl, write_json
     from pcframework.train.callbacks import SuccessTracker
     from pcframework.train.sb3 import algorithm_class, build_algorithm, build_vec_env
 
@@ -209,7 +199,7 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
     save_checkpoint()
     model.save(out / "model.zip")
     venv.save(out / "reward_state.npz")
-    curve = _read_curve(metrics)
+    curve = read_jsonl(metrics)
     stats = venv.stats(reset_window=False) if hasattr(venv, "stats") else {}
     per_rollout = [p["reward/mean_bonus"] for p in curve if "reward/mean_bonus" in p]
     venv.close()

@@ -27,7 +27,7 @@ from pcframework.errors import ConfigError, RunDirError
 from pcframework.registry import domain_of, get_task
 from pcframework.runs import RunDir, read_json, write_json, write_text
 
-__all__ = ["RunResult", "collect_probe_states", "plan", "run", "train_one"]
+__all__ = ["RunResult", "ask_for_programs", "collect_probe_states", "plan", "run", "train_one"]
 
 
 @dataclass
@@ -481,30 +481,15 @@ def _synthesis_stage(
     if not uses_program:
         rd.mark("synthesis", [])
         return []
-    from pcframework.llm import Ledger, make_client
-    from pcframework.program.synthesize import synthesize
-
-    probes = collect_probe_states(
-        domain,
-        task,
-        episodes=config.program.probe_episodes,
-        steps=config.program.probe_steps,
-        seed=config.seed,
-    )
-    ledger = Ledger(rd.path / "llm" / "ledger.jsonl")
-    replies = [r.text for r in _replies(domain, task, "progress")]
-    client = make_client(config.llm, replies=replies, ledger=ledger)
     say(f"asking {config.llm.model} for {config.program.samples} progress programs")
-    cands = synthesize(
+    cands, ledger = ask_for_programs(
         task,
         domain,
-        client,
-        samples=config.program.samples,
-        repair_attempts=config.program.repair_attempts,
-        probe_states=probes,
+        config,
         kind="progress",
+        samples=config.program.samples,
         run_dir=rd.path,
-        tick_budget=config.program.tick_budget,
+        ledger_path=rd.path / "llm" / "ledger.jsonl",
     )
     summary = []
     for c in cands:  # synthesize wrote programs/<id>.py and <id>.json
@@ -525,6 +510,57 @@ def _synthesis_stage(
     ok = sum(1 for c in summary if c["status"] == "ok")
     say(f"{ok} of {len(summary)} candidates passed the checks")
     return _read_candidates(rd, summary)
+
+
+def ask_for_programs(
+    task: Task,
+    domain: Domain,
+    config: RunConfig,
+    *,
+    kind: str,
+    samples: int,
+    run_dir: Path,
+    ledger_path: Path,
+) -> tuple[list[Any], Any]:
+    """Probe states, LLM client and synthesis loop: K checked candidates of ``kind``.
+
+    Args:
+        task: The task.
+        domain: Its domain.
+        config: The run config (LLM and program settings, seed).
+        kind: ``"progress"`` or ``"reward"``.
+        samples: How many programs to ask for.
+        run_dir: Where prompts, replies and programs are written.
+        ledger_path: The LLM usage ledger file.
+
+    Returns:
+        The candidates (``synthesize``'s) and the ledger.
+    """
+    from pcframework.llm import Ledger, make_client
+    from pcframework.program.synthesize import synthesize
+
+    probes = collect_probe_states(
+        domain,
+        task,
+        episodes=config.program.probe_episodes,
+        steps=config.program.probe_steps,
+        seed=config.seed,
+    )
+    ledger = Ledger(ledger_path)
+    replies = [r.text for r in _replies(domain, task, kind)]
+    client = make_client(config.llm, replies=replies, ledger=ledger)
+    cands = synthesize(
+        task,
+        domain,
+        client,
+        samples=samples,
+        repair_attempts=config.program.repair_attempts,
+        probe_states=probes,
+        kind=kind,
+        run_dir=run_dir,
+        tick_budget=config.program.tick_budget,
+    )
+    return cands, ledger
 
 
 def _read_candidates(rd: RunDir, summary: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -635,30 +671,15 @@ def _baseline_program(
     path = rd.path / "llm-reward" / "reward.py"
     if path.is_file():
         return path.read_text(encoding="utf-8"), "reward"
-    from pcframework.llm import Ledger, make_client
-    from pcframework.program.synthesize import synthesize
-
-    probes = collect_probe_states(
-        domain,
-        task,
-        episodes=config.program.probe_episodes,
-        steps=config.program.probe_steps,
-        seed=config.seed,
-    )
-    ledger = Ledger(rd.path / "llm" / "ledger.jsonl")
-    replies = [r.text for r in _replies(domain, task, "reward")]
-    client = make_client(config.llm, replies=replies, ledger=ledger)
     try:
-        cands = synthesize(
+        cands, _ = ask_for_programs(
             task,
             domain,
-            client,
-            samples=1,
-            repair_attempts=config.program.repair_attempts,
-            probe_states=probes,
+            config,
             kind="reward",
+            samples=1,
             run_dir=rd.path / "llm-reward",
-            tick_budget=config.program.tick_budget,
+            ledger_path=rd.path / "llm" / "ledger.jsonl",
         )
     except Exception as exc:  # noqa: BLE001 - a baseline's failure is recorded, not fatal
         write_json(rd.path / "llm-reward" / "error.json", {"error": str(exc)})

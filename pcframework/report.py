@@ -6,12 +6,11 @@ regenerated (or produced for a run that was interrupted) at any time.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
 
-from pcframework.runs import read_json, write_json, write_text
+from pcframework.runs import read_json, read_jsonl, write_json, write_text
 
 __all__ = ["build_report", "render_markdown", "write_plots", "write_report"]
 
@@ -21,28 +20,12 @@ def _maybe(path: Path) -> Any:
 
 
 def _curve(job_dir: Path) -> list[dict[str, Any]]:
-    path = job_dir / "metrics.jsonl"
-    if not path.is_file():
-        return []
-    out = []
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
-    return out
+    return read_jsonl(job_dir / "metrics.jsonl")
 
 
 def _ledger_totals(run: Path) -> dict[str, Any]:
     totals = {"requests": 0, "tokens": 0, "cost_usd": 0.0, "cached": 0}
-    path = run / "llm" / "ledger.jsonl"
-    if not path.is_file():
-        return totals
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:
-            continue
+    for rec in read_jsonl(run / "llm" / "ledger.jsonl"):
         totals["requests"] += 1
         totals["tokens"] += int(rec.get("prompt_tokens", 0)) + int(rec.get("completion_tokens", 0))
         totals["cost_usd"] += float(rec.get("cost_usd", 0.0) or 0.0)

@@ -27,7 +27,7 @@ from typing import Any
 
 from pcframework.errors import RunDirError
 
-__all__ = ["RunDir", "read_json", "write_json", "write_text"]
+__all__ = ["RunDir", "read_json", "read_jsonl", "write_json", "write_text"]
 
 
 def write_text(path: Path, text: str) -> None:
@@ -67,6 +67,20 @@ def read_json(path: Path) -> Any:
         raise RunDirError(f"{path} not found") from None
     except json.JSONDecodeError as exc:
         raise RunDirError(f"{path} is not valid JSON ({exc.msg} at line {exc.lineno})") from None
+
+
+def read_jsonl(path: Path) -> list[dict[str, Any]]:
+    """Read a JSON-lines file; a missing file is empty and a line cut by a kill is skipped."""
+    path = Path(path)
+    if not path.is_file():
+        return []
+    out = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
 
 
 class RunDir:
