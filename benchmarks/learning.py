@@ -51,6 +51,17 @@ def _curve(job_dir: Path) -> list[tuple[int, float]]:
     return out
 
 
+def _unfinished_run(root: Path, seed: int) -> Path | None:
+    import tomllib
+
+    for run in sorted(root.glob("*")) if root.is_dir() else []:
+        cfg = run / "config.toml"
+        if cfg.is_file() and not (run / "report.json").is_file():
+            if tomllib.loads(cfg.read_text()).get("seed", 0) == seed:
+                return run
+    return None
+
+
 def run_one(task: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     """One run of the main job with baselines; returns per-method numbers."""
     data: dict[str, Any] = {
@@ -66,7 +77,12 @@ def run_one(task: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     if args.workers:
         data["workers"] = args.workers
     t0 = time.perf_counter()
-    result = pcf.run(config=RunConfig.model_validate(data))
+    unfinished = _unfinished_run(Path(data["out"]) / task, seed)
+    if unfinished is not None:  # an interrupted run of this seed: continue it
+        print(f"[learning] resuming {unfinished}", flush=True)
+        result = pcf.run(resume=unfinished)
+    else:
+        result = pcf.run(config=RunConfig.model_validate(data))
     wall = time.perf_counter() - t0
     rep = result.report
     methods: dict[str, Any] = {}
