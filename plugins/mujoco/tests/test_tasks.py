@@ -116,11 +116,8 @@ def test_user_task_of_a_known_family(domain) -> None:
 
 
 def test_domain_passes_the_plugin_check_kit(pcf_check_domain) -> None:
-    """pcframework's own contract check, on one task per family to stay fast."""
-    report = pcf_check_domain(
-        MujocoDomain(),
-        tasks=["fetch-pick-and-place", "adroit-relocate", "hand-block"],
-        rollout_steps=8,
-        episodes=1,
-    )
+    """pcframework's own contract check on every task, with short rollouts."""
+    domain = MujocoDomain()
+    report = pcf_check_domain(domain, rollout_steps=4, episodes=1)
     assert report.ok
+    assert len(report.tasks) == len(domain.tasks())
