@@ -27,6 +27,7 @@ import numpy as np
 
 import pcframework as pcf
 from pcframework.config import RunConfig
+from pcframework.report import write_report
 
 DEFAULT_TASKS = [
     "minigrid/doorkey-8x8",
@@ -84,7 +85,12 @@ def run_one(task: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     else:
         result = pcf.run(config=RunConfig.model_validate(data))
     wall = time.perf_counter() - t0
-    rep = result.report
+    return collect(task, seed, result.run_dir, round(wall, 1))
+
+
+def collect(task: str, seed: int, run_dir: Path, wall: float) -> dict[str, Any]:
+    """Per-method numbers of one finished run, from its run directory (report rebuilt)."""
+    rep = write_report(run_dir)
     methods: dict[str, Any] = {}
     sel = rep.get("selected") or {}
     cand = next((c for c in rep["candidates"] if c["id"] == sel.get("id")), {})
@@ -95,7 +101,7 @@ def run_one(task: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
         "env_steps": cand.get("env_steps"),
         "selected": sel.get("id"),
         "candidates": {c["id"]: c["train_success"] for c in rep["candidates"]},
-        "curve": _curve(result.run_dir / "candidates" / str(sel.get("id"))),
+        "curve": _curve(run_dir / "candidates" / str(sel.get("id"))),
     }
     for b in rep["baselines"]:
         methods[b["name"]] = {
@@ -104,13 +110,13 @@ def run_one(task: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
             "steps_to_90": b.get("steps_to_90"),
             "env_steps": b.get("env_steps"),
             "status": b.get("status"),
-            "curve": _curve(result.run_dir / "baselines" / b["name"]),
+            "curve": _curve(run_dir / "baselines" / b["name"]),
         }
     return {
         "task": task,
         "seed": seed,
-        "run_dir": str(result.run_dir),
-        "wall_s": round(wall, 1),
+        "run_dir": str(run_dir),
+        "wall_s": wall,
         "env_steps_total": rep["env_steps_total"],
         "methods": methods,
     }
@@ -207,6 +213,9 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--runs", default="runs")
     parser.add_argument("--out", default="docs/benchmarks/learning")
+    parser.add_argument(
+        "--rebuild", action="store_true", help="recompute the results from the stored run dirs"
+    )
     args = parser.parse_args()
     args.baselines = [b for b in args.baselines.split(",") if b]
     out = Path(args.out)
@@ -215,13 +224,15 @@ def main() -> None:
         name = task.replace("/", "__")
         path = out / f"{name}.json"
         runs = json.loads(path.read_text())["runs"] if path.is_file() else []
+        if args.rebuild:
+            runs = [collect(task, r["seed"], Path(r["run_dir"]), r["wall_s"]) for r in runs]
         done = {r["seed"] for r in runs}
         steps = args.steps or pcf.get_task(task).training.total_steps
-        for seed in range(args.first_seed, args.first_seed + args.seeds):
-            if seed in done:
-                continue
-            print(f"[learning] {task} seed {seed}", flush=True)
-            runs.append(run_one(task, seed, args))
+        todo = [s for s in range(args.first_seed, args.first_seed + args.seeds) if s not in done]
+        for seed in todo or [None]:
+            if seed is not None:
+                print(f"[learning] {task} seed {seed}", flush=True)
+                runs.append(run_one(task, seed, args))
             data = {
                 "task": task,
                 "steps_per_policy": steps,

@@ -71,13 +71,6 @@ def _compile(payload: dict[str, Any]) -> Any:
     )
 
 
-def _steps_to(curve: list[dict[str, Any]], threshold: float) -> int | None:
-    for point in curve:
-        if point.get("success") is not None and point["success"] >= threshold:
-            return int(point["env_steps"])
-    return None
-
-
 def _truncate_curve(path: Path, upto_steps: int) -> None:
     """Drop metric lines written after the checkpoint we resume from."""
     from pcframework.runs import read_jsonl
@@ -94,7 +87,7 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
     from pcframework.reward import build_reward_stage
     from pcframework.reward.wrappers import RewardVecEnvWrapper
     from pcframework.runs import read_jsonl, write_json
-    from pcframework.train.callbacks import SuccessTracker
+    from pcframework.train.callbacks import SuccessTracker, steps_to_success
     from pcframework.train.sb3 import algorithm_class, build_algorithm, build_vec_env
 
     torch.set_num_threads(int(payload.get("torch_threads", 1)))
@@ -210,8 +203,8 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
         "env_steps": int(model.num_timesteps),
         "episodes": tracker.episodes,
         "wall_s": round(time.perf_counter() - t0, 2),
-        "steps_to_50": _steps_to(curve, 0.5),
-        "steps_to_90": _steps_to(curve, 0.9),
+        "steps_to_50": steps_to_success(curve, 0.5),
+        "steps_to_90": steps_to_success(curve, 0.9),
         "reward_stats": {k: v for k, v in stats.items() if isinstance(v, int | float | bool)},
         "mean_bonus_per_step": float(sum(per_rollout) / len(per_rollout)) if per_rollout else None,
         "pid": os.getpid(),

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from pcframework.runs import read_json, read_jsonl, write_json, write_text
+from pcframework.train.callbacks import steps_to_success
 
 __all__ = ["build_report", "render_markdown", "write_plots", "write_report"]
 
@@ -70,8 +71,8 @@ def build_report(run_dir: str | Path) -> dict[str, Any]:
                 "duplicate_of": item.get("duplicate_of"),
                 "train_success": result.get("train_success"),
                 "env_steps": steps,
-                "steps_to_50": result.get("steps_to_50"),
-                "steps_to_90": result.get("steps_to_90"),
+                "steps_to_50": steps_to_success(_curve(job), 0.5),
+                "steps_to_90": steps_to_success(_curve(job), 0.9),
                 "wall_s": result.get("wall_s"),
                 "error": result.get("error") or item.get("error"),
             }
@@ -89,8 +90,8 @@ def build_report(run_dir: str | Path) -> dict[str, Any]:
                 "status": result.get("status", "not-trained"),
                 "train_success": result.get("train_success"),
                 "env_steps": steps,
-                "steps_to_50": result.get("steps_to_50"),
-                "steps_to_90": result.get("steps_to_90"),
+                "steps_to_50": steps_to_success(_curve(job), 0.5),
+                "steps_to_90": steps_to_success(_curve(job), 0.9),
                 "wall_s": result.get("wall_s"),
                 "eval_success_mean": ev.get("mean"),
                 "eval_success_std": ev.get("std"),

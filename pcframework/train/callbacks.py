@@ -15,7 +15,33 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-__all__ = ["SuccessTracker", "episode_success"]
+__all__ = ["MIN_EPISODES", "SuccessTracker", "episode_success", "steps_to_success"]
+
+MIN_EPISODES = 20
+"""Episodes that must have ended before a rolling success rate counts as reached."""
+
+
+def steps_to_success(
+    curve: list[dict[str, Any]], threshold: float, min_episodes: int = MIN_EPISODES
+) -> int | None:
+    """Env steps at which rolling training success first reached ``threshold``.
+
+    Args:
+        curve: ``metrics.jsonl`` records (``env_steps``, ``episodes``, ``success``).
+        threshold: Success rate, e.g. ``0.9``.
+        min_episodes: Points with fewer ended episodes are ignored, so one lucky
+            early episode does not count as reaching the threshold.
+
+    Returns:
+        The env steps, or ``None`` when never reached.
+    """
+    for point in curve:
+        success = point.get("success")
+        if success is None or int(point.get("episodes", 0)) < min_episodes:
+            continue
+        if success >= threshold:
+            return int(point["env_steps"])
+    return None
 
 
 def episode_success(info: dict[str, Any], success_key: str) -> bool:

@@ -29,3 +29,19 @@ def test_halving_schedule_odd_and_single():
     assert rounds[-1].survivors == 1 and rounds[-1].until_steps == 800
     assert [r.survivors for r in rounds] == [3, 2, 1]
     assert halving_schedule(1, 500)[0].until_steps == 500
+
+
+def test_steps_to_success_ignores_one_lucky_early_episode():
+    from pcframework.train.callbacks import steps_to_success
+
+    curve = [
+        {"env_steps": 4096, "episodes": 1, "success": 1.0},
+        {"env_steps": 8192, "episodes": 19, "success": 0.95},
+        {"env_steps": 12288, "episodes": 30, "success": 0.4},
+        {"env_steps": 16384, "episodes": 45, "success": 0.6},
+        {"env_steps": 20480, "episodes": 60, "success": 0.92},
+    ]
+    assert steps_to_success(curve, 0.5) == 16384
+    assert steps_to_success(curve, 0.9) == 20480
+    assert steps_to_success(curve, 0.99) is None
+    assert steps_to_success(curve, 0.9, min_episodes=1) == 4096
