@@ -340,7 +340,9 @@ def run_cmd(
         return
     result = run(config=cfg, progress=_tty(), log=typer.echo)
     sel = result.report.get("selected") or {}
-    if sel:
+    if sel and sel.get("eval_success_mean") is None:
+        typer.echo(f"selected {sel['id']}: evaluation failed: {sel.get('error')}")
+    elif sel:
         typer.echo(
             f"selected {sel['id']}: eval success {sel['eval_success_mean']:.2f} "
             f"± {sel['eval_success_std']:.2f} over {len(sel['eval_seeds'])} fresh seeds"
