@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -53,8 +54,6 @@ def _curve(job_dir: Path) -> list[tuple[int, float]]:
 
 
 def _unfinished_run(root: Path, seed: int) -> Path | None:
-    import tomllib
-
     for run in sorted(root.glob("*")) if root.is_dir() else []:
         cfg = run / "config.toml"
         if cfg.is_file() and not (run / "report.json").is_file():
@@ -68,7 +67,7 @@ def run_one(task: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     data: dict[str, Any] = {
         "task": task,
         "seed": seed,
-        "out": str(Path(args.runs) / "bench"),
+        "out": str(Path(args.runs) / ("bench" + (f"-{args.label}" if args.label else ""))),
         "baselines": args.baselines,
         "program": {"samples": args.samples},
         "eval": {"seeds": args.eval_seeds, "episodes": args.eval_episodes},
@@ -77,6 +76,12 @@ def run_one(task: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
         data["training"] = {"steps": args.steps}
     if args.workers:
         data["workers"] = args.workers
+    for key, value in args.overrides.items():
+        *parents, last = key.split(".")
+        node = data
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[last] = value
     t0 = time.perf_counter()
     unfinished = _unfinished_run(Path(data["out"]) / task, seed)
     if unfinished is not None:  # an interrupted run of this seed: continue it
@@ -85,16 +90,18 @@ def run_one(task: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     else:
         result = pcf.run(config=RunConfig.model_validate(data))
     wall = time.perf_counter() - t0
-    return collect(task, seed, result.run_dir, round(wall, 1))
+    return collect(task, seed, result.run_dir, round(wall, 1), args.label)
 
 
-def collect(task: str, seed: int, run_dir: Path, wall: float) -> dict[str, Any]:
+def collect(
+    task: str, seed: int, run_dir: Path, wall: float, label: str | None = None
+) -> dict[str, Any]:
     """Per-method numbers of one finished run, from its run directory (report rebuilt)."""
     rep = write_report(run_dir)
     methods: dict[str, Any] = {}
     sel = rep.get("selected") or {}
     cand = next((c for c in rep["candidates"] if c["id"] == sel.get("id")), {})
-    methods["progress-counts"] = {
+    methods["progress-counts" + (f" ({label})" if label else "")] = {
         "eval_success": sel.get("eval_success_mean"),
         "steps_to_50": cand.get("steps_to_50"),
         "steps_to_90": cand.get("steps_to_90"),
@@ -216,16 +223,40 @@ def main() -> None:
     parser.add_argument(
         "--rebuild", action="store_true", help="recompute the results from the stored run dirs"
     )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="run-config override, e.g. reward.bonus_params.scope='combined' (TOML value)",
+    )
+    parser.add_argument(
+        "--label",
+        default=None,
+        help="name of a variant: its results go to <task>__<label>.json and its "
+        "progress-counts row reads 'progress-counts (<label>)'",
+    )
     args = parser.parse_args()
     args.baselines = [b for b in args.baselines.split(",") if b]
+    args.overrides = {}
+    for item in args.set:
+        key, sep, raw = item.partition("=")
+        if not sep:
+            parser.error(f"--set takes KEY=VALUE, got {item!r}")
+        try:
+            args.overrides[key.strip()] = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            args.overrides[key.strip()] = raw
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for task in [t for t in args.tasks.split(",") if t]:
-        name = task.replace("/", "__")
+        name = task.replace("/", "__") + (f"__{args.label}" if args.label else "")
         path = out / f"{name}.json"
         runs = json.loads(path.read_text())["runs"] if path.is_file() else []
         if args.rebuild:
-            runs = [collect(task, r["seed"], Path(r["run_dir"]), r["wall_s"]) for r in runs]
+            runs = [
+                collect(task, r["seed"], Path(r["run_dir"]), r["wall_s"], args.label) for r in runs
+            ]
         done = {r["seed"] for r in runs}
         steps = args.steps or pcf.get_task(task).training.total_steps
         todo = [s for s in range(args.first_seed, args.first_seed + args.seeds) if s not in done]
@@ -237,6 +268,7 @@ def main() -> None:
                 "task": task,
                 "steps_per_policy": steps,
                 "samples": args.samples,
+                "overrides": args.overrides,
                 "runs": runs,
                 "summary": summarize(runs),
             }

@@ -114,11 +114,15 @@ STAND_IN_VARIABLES = [
 def minigrid_suite(reply_names: list[str]) -> Suite:
     """DoorKey-8x8: plain, the stand-in, and each named reference reply in the sandbox."""
     make = None
+    obs_wrap: Callable[[gym.Env], gym.Env] = lambda env: gym.wrappers.FlattenObservation(  # noqa: E731
+        ImgObsWrapper(env)
+    )
     configs: dict[str, Any] = {"plain": None}
     configs["wrapper+free"] = (free_progress, FREE_VARIABLES)
     configs["wrapper+python"] = (stand_in_progress, STAND_IN_VARIABLES)
     try:
         import pcframework as pcf
+        from pcframework.jobs import ProgressOf
         from pcframework.registry import domain_of
 
         task = pcf.get_task("minigrid/doorkey-8x8")
@@ -127,6 +131,9 @@ def minigrid_suite(reply_names: list[str]) -> Suite:
         def make() -> gym.Env:
             return domain.make_env(task)
 
+        def obs_wrap(env: gym.Env) -> gym.Env:  # the policy input pcf run trains on
+            return domain.policy_wrapper(env, task)
+
         replies = domain.reference_replies(task)
         for wanted in reply_names:
             found = [r for r in replies if wanted in (r.note or "") or wanted in r.text[:200]]
@@ -134,11 +141,19 @@ def minigrid_suite(reply_names: list[str]) -> Suite:
                 print(f"note: no reference reply matching {wanted!r}; skipped")
                 continue
             program = pcf.compile_program(found[0].text, task)
-
-            def progress_of(env: gym.Env, program: Any = program) -> tuple[float, ...]:
-                return program(domain.snapshot(env, task))
-
-            configs[f"wrapper+sandbox:{wanted}"] = (progress_of, list(program.variables))
+            variables = list(program.variables)
+            # memo off: every step builds the snapshot and runs the sandboxed program
+            plain = ProgressOf(domain, task, program, memoize=False)
+            configs[f"wrapper+sandbox:{wanted}"] = (plain, variables)
+            # what pcf run does: the same program memoized on the fields it reads (fresh
+            # memo per training, see build_venv)
+            configs[f"wrapper+memo:{wanted}"] = (
+                lambda domain=domain, task=task, program=program: ProgressOf(
+                    domain, task, program, memoize=True
+                ),
+                variables,
+                "factory",
+            )
     except Exception as exc:  # the plugin or the sandbox is not installed or broken
         print(
             f"note: minigrid plugin / sandbox unavailable ({type(exc).__name__}: {exc}); "
@@ -153,7 +168,7 @@ def minigrid_suite(reply_names: list[str]) -> Suite:
     return Suite(
         name="minigrid/doorkey-8x8",
         make=make,
-        obs_wrap=lambda env: gym.wrappers.FlattenObservation(ImgObsWrapper(env)),
+        obs_wrap=obs_wrap,
         configs=configs,
         n_envs=16,
         policy="MlpPolicy",
@@ -161,18 +176,83 @@ def minigrid_suite(reply_names: list[str]) -> Suite:
     )
 
 
-def build_venv(suite: Suite, spec: Any, coef: float) -> Any:
-    """The suite's vectorized envs, with the reward stage when ``spec`` is given."""
+class Clock:
+    """Seconds spent in the reward stage's own code during one configuration's training."""
+
+    def __init__(self) -> None:
+        self.progress = 0.0
+        self.wrapper = 0.0
+
+
+class TimedProgressInfoWrapper(ProgressInfoWrapper):
+    """ProgressInfoWrapper that adds the time of each progress call to a :class:`Clock`."""
+
+    def __init__(self, env: gym.Env, progress_of: Callable[[gym.Env], Any], clock: Clock) -> None:
+        super().__init__(env, progress_of)
+        self.clock = clock
+
+    def _values(self) -> np.ndarray:
+        t0 = time.perf_counter()
+        out = super()._values()
+        self.clock.progress += time.perf_counter() - t0
+        return out
+
+
+class TimedRewardVecEnvWrapper(RewardVecEnvWrapper):
+    """RewardVecEnvWrapper that adds its own time (not the wrapped envs') to a :class:`Clock`."""
+
+    clock: Clock
+
+    def step_wait(self) -> Any:
+        """Step; the time outside the inner ``step_wait`` is the wrapper's own."""
+        t0 = time.perf_counter()
+        inner = self.venv.step_wait
+
+        def timed_inner() -> Any:
+            t1 = time.perf_counter()
+            out = inner()
+            self.clock.wrapper -= time.perf_counter() - t1
+            return out
+
+        self.venv.step_wait = timed_inner  # type: ignore[method-assign]
+        try:
+            return super().step_wait()
+        finally:
+            del self.venv.step_wait
+            self.clock.wrapper += time.perf_counter() - t0
+
+
+def _progress_fn(spec: Any) -> Callable[[gym.Env], Any]:
+    """The progress function of a config; a ``"factory"`` spec builds a fresh one."""
+    return spec[0]() if len(spec) > 2 and spec[2] == "factory" else spec[0]
+
+
+def build_venv(suite: Suite, spec: Any, coef: float, clock: Clock | None = None) -> tuple[Any, Any]:
+    """The suite's vectorized envs (with the reward stage when ``spec`` is given).
+
+    Args:
+        suite: The suite.
+        spec: The configuration (``None`` for plain PPO).
+        coef: Bonus coefficient.
+        clock: When given, the reward stage's own time is added to it.
+
+    Returns:
+        ``(venv, progress_fn)``; ``progress_fn`` is shared by the envs (``None`` for plain).
+    """
+    progress_fn = _progress_fn(spec) if spec is not None else None
 
     def one() -> gym.Env:
         env = suite.make()
-        if spec is not None:
-            env = ProgressInfoWrapper(env, spec[0])
+        if progress_fn is not None:
+            if clock is not None:
+                env = TimedProgressInfoWrapper(env, progress_fn, clock)
+            else:
+                env = ProgressInfoWrapper(env, progress_fn)
         return suite.obs_wrap(env)
 
     venv = DummyVecEnv([one for _ in range(suite.n_envs)])
     if spec is None:
-        return venv
+        return venv, None
     binning, bonus = build_reward_stage(
         "progress",
         "inverse-sqrt",
@@ -181,20 +261,25 @@ def build_venv(suite: Suite, spec: Any, coef: float) -> Any:
         observation_space=venv.observation_space,
         n_envs=suite.n_envs,
     )
-    return RewardVecEnvWrapper(venv, binning=binning, bonus=bonus)
+    if clock is None:
+        return RewardVecEnvWrapper(venv, binning=binning, bonus=bonus), progress_fn
+    wrapped = TimedRewardVecEnvWrapper(venv, binning=binning, bonus=bonus)
+    wrapped.clock = clock
+    return wrapped, progress_fn
 
 
-def time_training(suite: Suite, venv: Any, steps: int, seed: int) -> tuple[float, float]:
-    """Env steps per CPU second and per wall second of ``PPO.learn`` (construction excluded).
+def time_chunk(model: Any, steps: int) -> tuple[float, float]:
+    """Env steps per CPU second and per wall second of one ``learn`` chunk of ``model``.
 
     CPU time of this process is the primary measure: on a shared machine the wall
     clock also counts time other processes held the core.
     """
-    model = PPO(suite.policy, venv, seed=seed, device="cpu", verbose=0, **suite.ppo_kwargs)
+    before = model.num_timesteps
     cpu0, wall0 = time.process_time(), time.perf_counter()
-    model.learn(total_timesteps=steps)
+    model.learn(total_timesteps=steps, reset_num_timesteps=False)
     cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
-    return model.num_timesteps / cpu, model.num_timesteps / wall
+    done = model.num_timesteps - before
+    return done / cpu, done / wall
 
 
 def hot_path_us(n_envs: int = 16, iters: int = 5000) -> float:
@@ -245,9 +330,10 @@ def breakdown(suite: Suite, calls: int = 400) -> None:
     for config, spec in suite.configs.items():
         if spec is None:
             continue
+        fn = _progress_fn(spec)
         t0 = time.process_time()
-        for _ in range(calls):
-            spec[0](env)
+        for _ in range(calls):  # the same state every call: a memo hits after the first
+            fn(env)
         parts.append(
             f"{config.removeprefix('wrapper+')} {(time.process_time() - t0) / calls * 1e6:.1f}"
         )
@@ -256,36 +342,72 @@ def breakdown(suite: Suite, calls: int = 400) -> None:
 
 
 def run_suite(suite: Suite, rounds: int, steps: int, coef: float) -> None:
-    """Interleaved rounds of every configuration; print rates and ratios to plain."""
+    """Train every configuration in interleaved chunks; print rates and ratios to plain.
+
+    Each configuration gets one PPO model that keeps training across rounds; a
+    round gives each model one ``steps`` chunk (one rollout plus its update when
+    ``steps`` is ``n_envs * n_steps``), in an order that rotates every round. The
+    cost of a configuration is one minus the median over rounds of its rate divided
+    by plain's rate in the same round, so drifts of the machine's speed between
+    rounds cancel.
+    """
     name, configs = suite.name, suite.configs
     cpu: dict[str, list[float]] = {c: [] for c in configs}
     wall: dict[str, list[float]] = {c: [] for c in configs}
-    for r in range(rounds):
-        order = list(configs) if r % 2 == 0 else list(configs)[::-1]  # alternate the order
-        for config in order:
-            venv = build_venv(suite, configs[config], coef)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", BonusCollapseWarning)
-                c, w = time_training(suite, venv, steps, seed=r)
-            venv.close()
-            cpu[config].append(c)
-            wall[config].append(w)
-        line = ", ".join(f"{c} {cpu[c][-1]:.0f}/{wall[c][-1]:.0f}" for c in configs)
-        print(f"[{name}] round {r + 1}: steps per cpu-s/wall-s: {line}", flush=True)
+    models: dict[str, Any] = {}
+    fns: dict[str, Any] = {}
+    clocks: dict[str, Clock] = {c: Clock() for c in configs}
+    learn_s: dict[str, float] = {c: 0.0 for c in configs}
+    for i, config in enumerate(configs):
+        venv, fns[config] = build_venv(suite, configs[config], coef, clocks[config])
+        models[config] = PPO(
+            suite.policy, venv, seed=i, device="cpu", verbose=0, **suite.ppo_kwargs
+        )
+    names = list(configs)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", BonusCollapseWarning)
+        for config in names:  # warm-up chunk, not timed
+            models[config].learn(total_timesteps=steps, reset_num_timesteps=False)
+        for clock in clocks.values():
+            clock.progress = clock.wrapper = 0.0
+        for r in range(rounds):
+            shift = r % len(names)
+            order = names[shift:] + names[:shift]
+            if r % 2:
+                order.reverse()
+            for config in order:
+                c, w = time_chunk(models[config], steps)
+                cpu[config].append(c)
+                wall[config].append(w)
+                learn_s[config] += steps / w
+            if (r + 1) % max(1, rounds // 5) == 0 or r + 1 == rounds:
+                line = ", ".join(f"{c} {cpu[c][-1]:.0f}" for c in configs)
+                print(f"[{name}] round {r + 1}: steps per cpu-s: {line}", flush=True)
+    for model in models.values():
+        model.get_env().close()
     print(
-        f"\n[{name}] {rounds} rounds x {steps} steps, {suite.n_envs} envs, PPO {suite.ppo_kwargs}"
+        f"\n[{name}] {rounds} interleaved rounds x {steps} steps per config, "
+        f"{suite.n_envs} envs, PPO {suite.ppo_kwargs}"
     )
     print(
         f"{'config':<34} {'cpu steps/s':>11} {'ratio':>6} {'cost':>6}"
-        f" {'wall steps/s':>12} {'ratio':>6}"
+        f" {'wall steps/s':>12} {'ratio':>6} {'in-run share':>12} {'us/step':>8}"
     )
     for config in configs:
         # ratio of each round's rate to plain's rate in the same round, median over rounds
         r_cpu = statistics.median(a / b for a, b in zip(cpu[config], cpu["plain"], strict=True))
         r_wall = statistics.median(a / b for a, b in zip(wall[config], wall["plain"], strict=True))
+        stats = getattr(fns[config], "stats", lambda: None)()
+        memo = ""
+        if stats and stats.get("hit_rate") is not None:
+            memo = f"  memo hit rate {stats['hit_rate']:.0%}"
+        own = clocks[config].progress + clocks[config].wrapper
+        share = own / learn_s[config] if learn_s[config] else 0.0
+        per_step = own / (rounds * steps) * 1e6
         print(
             f"{config:<34} {statistics.median(cpu[config]):>11.0f} {r_cpu:>6.3f} {1 - r_cpu:>6.1%}"
             f" {statistics.median(wall[config]):>12.0f} {r_wall:>6.3f}"
+            f" {share:>12.1%} {per_step:>8.1f}{memo}"
         )
     print(flush=True)
 
@@ -307,14 +429,25 @@ def fetch_suite(reply: str) -> Suite | None:
         print(f"[fetch] skipped: MuJoCo plugin not usable here ({type(exc).__name__}: {exc})")
         return None
 
-    def progress_of(env: gym.Env) -> tuple[float, ...]:
-        return program(domain.snapshot(env, task))
+    from pcframework.jobs import ProgressOf
 
+    variables = list(program.variables)
     return Suite(
         name="mujoco/fetch-push",
         make=lambda: domain.make_env(task),
-        obs_wrap=lambda env: env,
-        configs={"plain": None, f"wrapper+sandbox:{reply}": (progress_of, list(program.variables))},
+        obs_wrap=lambda env: domain.policy_wrapper(env, task),
+        configs={
+            "plain": None,
+            f"wrapper+sandbox:{reply}": (
+                ProgressOf(domain, task, program, memoize=False),
+                variables,
+            ),
+            f"wrapper+memo:{reply}": (
+                lambda: ProgressOf(domain, task, program, memoize=True),
+                variables,
+                "factory",
+            ),
+        },
         n_envs=8,
         policy="MultiInputPolicy",
         ppo_kwargs={"n_steps": 128, "batch_size": 256, "n_epochs": 4},
@@ -323,10 +456,12 @@ def fetch_suite(reply: str) -> Suite | None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--rounds", type=int, default=3)
-    parser.add_argument("--steps", type=int, default=8192, help="env steps per DoorKey training")
+    parser.add_argument("--rounds", type=int, default=20)
     parser.add_argument(
-        "--fetch-steps", type=int, default=2048, help="env steps per Fetch training"
+        "--steps", type=int, default=4096, help="env steps per DoorKey chunk (one rollout)"
+    )
+    parser.add_argument(
+        "--fetch-steps", type=int, default=1024, help="env steps per Fetch chunk (one rollout)"
     )
     parser.add_argument("--coef", type=float, default=0.01)
     parser.add_argument(

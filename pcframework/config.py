@@ -66,6 +66,8 @@ class ProgramConfig(_Model):
         probe_episodes: Random rollouts used to collect probe states.
         probe_steps: Steps per probe rollout.
         tick_budget: Sandbox tick budget per program call.
+        memoize: Reuse a program's result when the state fields it reads are
+            unchanged (exact; see ``docs/strategies.md``, "What the reward stage costs").
     """
 
     samples: int = Field(default=4, ge=1, le=64)
@@ -73,6 +75,7 @@ class ProgramConfig(_Model):
     probe_episodes: int = Field(default=4, ge=1)
     probe_steps: int = Field(default=64, ge=1)
     tick_budget: int = Field(default=100_000, gt=0)
+    memoize: bool = True
 
 
 REWARD_PRESETS: dict[str, dict[str, Any]] = {

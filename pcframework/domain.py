@@ -14,7 +14,7 @@ import inspect
 import re
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import gymnasium as gym
 from pydantic import BaseModel, ConfigDict, Field, field_validator
@@ -28,6 +28,7 @@ __all__ = [
     "StateField",
     "Task",
     "TrainingDefaults",
+    "reads",
 ]
 
 _ID_RE = re.compile(r"^[a-z0-9][a-z0-9_.-]*$")
@@ -136,6 +137,33 @@ class ReferenceReply(BaseModel):
     note: str = ""
 
 
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def reads(*fields: str) -> Callable[[_F], _F]:
+    """Declare the state fields a feature helper reads from its ``state`` argument.
+
+    A program that passes its state only to helpers that declare their reads
+    (and reads other fields directly as ``state["name"]``) is memoized on those
+    fields (see :mod:`pcframework.program.memo`). Declare every field the helper
+    can touch, in any branch; a helper without a declaration turns memoization
+    off for the programs that call it with the state. A helper that takes no
+    state declares nothing (``@reads()``) or is left undecorated.
+
+    Args:
+        fields: Top-level state field names.
+
+    Returns:
+        A decorator that records the fields on the function and returns it.
+    """
+
+    def mark(fn: _F) -> _F:
+        fn.__pcf_reads__ = frozenset(fields)  # type: ignore[attr-defined]
+        return fn
+
+    return mark
+
+
 class FeatureLibrary:
     """A set of plain helper functions that progress programs may call.
 
@@ -227,6 +255,25 @@ class Domain:
             not hold references to the environment's own mutable objects.
         """
         raise NotImplementedError
+
+    def fingerprint(self, env: gym.Env, task: Task) -> Mapping[str, Any] | None:
+        """Cheap hashable stand-ins for the snapshot's fields, or ``None`` (the default).
+
+        Used to memoize programs (:mod:`pcframework.program.memo`) without
+        building the snapshot when the fields a program reads have not changed.
+        The contract, within one process: when two calls give equal fingerprints
+        for a field, :meth:`snapshot` at those two moments gives equal values for
+        that field. With ``None`` the framework fingerprints the snapshot's values
+        itself, which is exact but needs the snapshot on every step.
+
+        Args:
+            env: The environment, as passed to :meth:`snapshot`.
+            task: The task being trained.
+
+        Returns:
+            A mapping from every field name to a hashable value, or ``None``.
+        """
+        return None
 
     def feature_library(self, task: Task) -> FeatureLibrary:
         """Return the helpers a progress program for ``task`` may call."""

@@ -15,7 +15,7 @@ Payload keys:
     algo, policy, n_envs, hyperparams, device, torch_threads,
     until_steps (int): train until this many env steps in total (resumes from
         the job's checkpoint when there is one),
-    checkpoint_every (int), window (int), tick_budget (int),
+    checkpoint_every (int), window (int), tick_budget (int), memoize (bool),
     eval_seeds (list[int]), eval_episodes (int), deterministic (bool) for ``eval``.
 """
 
@@ -28,7 +28,41 @@ import time
 from pathlib import Path
 from typing import Any
 
-__all__ = ["execute_job", "job_env_factory"]
+__all__ = ["ProgressOf", "execute_job", "job_env_factory"]
+
+
+class ProgressOf:
+    """The progress of an env's current state: domain snapshot -> program (memoized).
+
+    One instance serves every env of a job in its process, so they share the
+    memo table (:class:`~pcframework.program.memo.ProgramMemo`).
+
+    Args:
+        domain: The task's domain.
+        task: The task.
+        program: The compiled program.
+        memoize: Use the memo (it still turns itself off where it does not pay).
+    """
+
+    def __init__(self, domain: Any, task: Any, program: Any, *, memoize: bool = True) -> None:
+        from pcframework.program.memo import memo_for
+
+        self.domain = domain
+        self.task = task
+        self.program = program
+        helpers = domain.feature_library(task).functions
+        self.memo = memo_for(program, helpers) if memoize else None
+
+    def __call__(self, env: Any) -> tuple[float, ...]:
+        """Run the program on the state of ``env``."""
+        memo, domain, task = self.memo, self.domain, self.task
+        if memo is None or not memo.enabled:
+            return self.program(domain.snapshot(env, task))
+        return memo(lambda: domain.snapshot(env, task), domain.fingerprint(env, task))
+
+    def stats(self) -> dict[str, Any] | None:
+        """The memo's statistics, or ``None`` when memoization is off by configuration."""
+        return self.memo.stats() if self.memo is not None else None
 
 
 def job_env_factory(payload: dict[str, Any], program: Any, *, for_eval: bool = False) -> Any:
@@ -40,19 +74,26 @@ def job_env_factory(payload: dict[str, Any], program: Any, *, for_eval: bool = F
         for_eval: Unused switch kept for symmetry (evaluation uses the same stack).
 
     Returns:
-        A zero-argument callable building the env.
+        A zero-argument callable building the env; its ``progress_of`` attribute
+        is the shared :class:`ProgressOf` (``None`` without a program).
     """
     from pcframework.reward.wrappers import ProgressInfoWrapper
 
     domain = payload["domain"]
     task = payload["task"]
+    progress_of = (
+        ProgressOf(domain, task, program, memoize=bool(payload.get("memoize", True)))
+        if program is not None
+        else None
+    )
 
     def make() -> Any:
         env = domain.make_env(task)
-        if program is not None:
-            env = ProgressInfoWrapper(env, progress_of=lambda e: program(domain.snapshot(e, task)))
+        if progress_of is not None:
+            env = ProgressInfoWrapper(env, progress_of=progress_of)
         return domain.policy_wrapper(env, task)
 
+    make.progress_of = progress_of  # type: ignore[attr-defined]
     return make
 
 
@@ -207,6 +248,7 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
         "steps_to_90": steps_to_success(curve, 0.9),
         "reward_stats": {k: v for k, v in stats.items() if isinstance(v, int | float | bool)},
         "mean_bonus_per_step": float(sum(per_rollout) / len(per_rollout)) if per_rollout else None,
+        "program_memo": make.progress_of.stats() if make.progress_of is not None else None,
         "pid": os.getpid(),
     }
     write_json(out / "result.json", result)

@@ -150,6 +150,7 @@ def _payload(
         "checkpoint_every": max(until_steps // 10, train["n_envs"]),
         "window": config.selection.window_episodes,
         "tick_budget": config.program.tick_budget,
+        "memoize": config.program.memoize,
         "eval_seeds": [],
         "eval_episodes": config.eval.episodes,
         "deterministic": config.eval.deterministic,

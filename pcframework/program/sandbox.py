@@ -923,6 +923,10 @@ class _Runtime:
                 keep.append(value)
                 return value
             if t in (dict, list, tuple):
+                if id(value) in shared:
+                    # Already a guarded copy made for this call (a dict of the state's
+                    # ``objects`` list, say): the write guards protect it; no new copy.
+                    return value
                 try:
                     copy = _snap(value, t, shared)
                 except DomainError as exc:

@@ -259,7 +259,9 @@ def test_binning_free_bonuses_through_wrapper(bonus, variables):
 def test_simhash_on_dict_observations_uses_terminal_observation():
     from stable_baselines3.common.envs import BitFlippingEnv
 
-    venv = DummyVecEnv([lambda: BitFlippingEnv(n_bits=3, max_steps=2)] * 2)
+    # max_steps=1: every env ends on its first step (by success or by the limit), so the
+    # terminal observation is used whatever the random start and goal are
+    venv = DummyVecEnv([lambda: BitFlippingEnv(n_bits=3, max_steps=1)] * 2)
     b, bo = build_reward_stage(
         "simhash",
         "inverse-sqrt",
@@ -271,9 +273,8 @@ def test_simhash_on_dict_observations_uses_terminal_observation():
     )
     wrapped = RewardVecEnvWrapper(venv, binning=b, bonus=bo)
     wrapped.reset()
-    wrapped.step(np.array([0, 1]))
     obs, _, dones, infos = wrapped.step(np.array([1, 2]))
-    assert dones.all()  # max_steps reached
+    assert dones.all()
     for i in range(2):
         term = {k: v[None] for k, v in infos[i]["terminal_observation"].items()}
         assert infos[i]["pcf_key"] == int(b.hash(term, 1)[0])

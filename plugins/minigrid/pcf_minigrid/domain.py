@@ -26,13 +26,13 @@ class MiniGridDomain(Domain):
 
     States are snapshots of the full grid (not the agent's partial view), the
     feature library offers cached BFS distances and object, door and room queries,
-    and the policy trains on the whole grid (or, with ``observation="image"``, on
-    the agent's egocentric 7x7 view).
+    and the policy trains on the agent's egocentric 7x7 view, one-hot encoded.
 
     Args:
-        observation: Policy input: ``"full"`` (:class:`FullGridObs`, the default; it
-            learned faster in ``plugins/minigrid/benchmarks/quick_doorkey.py``) or
-            ``"image"`` (:class:`FlatImageObs`).
+        observation: Policy input: ``"image-onehot"`` (:class:`OneHotImageObs`, the
+            default; see ``docs/domains/minigrid.md`` for the measurement behind it),
+            ``"full-onehot"`` (:class:`OneHotFullObs`), ``"full"``
+            (:class:`FullGridObs`, scaled channels) or ``"image"`` (:class:`FlatImageObs`).
     """
 
     name = "minigrid"
@@ -59,6 +59,10 @@ class MiniGridDomain(Domain):
     def snapshot(self, env: gym.Env, task: Task) -> dict[str, Any]:
         """A fresh state dict built from ``env.unwrapped`` (see :func:`.state.snapshot`)."""
         return state.snapshot(env)
+
+    def fingerprint(self, env: gym.Env, task: Task) -> dict[str, Any]:
+        """Hashable stand-ins for the snapshot's fields (see :func:`.state.fingerprint`)."""
+        return state.fingerprint(env)
 
     def feature_library(self, task: Task) -> FeatureLibrary:
         """Cached BFS distances plus object, door, room and facing queries."""

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from minigrid.core.constants import COLOR_NAMES, DIR_TO_VEC, OBJECT_TO_IDX
 
-from pcframework.domain import FeatureLibrary
+from pcframework.domain import FeatureLibrary, reads
 from pcframework.errors import DomainError
 
 __all__ = [
@@ -193,6 +193,7 @@ def cache_clear() -> None:
 # -- helpers shown to the LLM ------------------------------------------------------
 
 
+@reads("agent_pos", "cells", "cell_states")
 def path_distance(state: dict, target: tuple, mode: str = "unlocked") -> int:
     """Shortest-path length (number of forward moves, turns not counted) from the agent to a cell.
 
@@ -210,6 +211,7 @@ def path_distance(state: dict, target: tuple, mode: str = "unlocked") -> int:
     return path_distance_between(state, state["agent_pos"], target, mode)
 
 
+@reads("cells", "cell_states")
 def path_distance_between(state: dict, start: tuple, target: tuple, mode: str = "unlocked") -> int:
     """Shortest-path length between two cells, e.g. from a key to a door.
 
@@ -227,6 +229,7 @@ def path_distance_between(state: dict, start: tuple, target: tuple, mode: str = 
     return value if value >= 0 else width * height
 
 
+@reads("agent_pos", "cells", "cell_states", "grid_size")
 def is_reachable(state: dict, target: tuple, mode: str = "unlocked") -> bool:
     """True if the agent can reach the cell `target` under the passability `mode`.
 
@@ -237,16 +240,19 @@ def is_reachable(state: dict, target: tuple, mode: str = "unlocked") -> bool:
     return path_distance(state, target, mode) < width * height
 
 
+@reads()
 def manhattan(a: tuple, b: tuple) -> int:
     """Manhattan distance `|ax - bx| + |ay - by|` between two cells (ignores walls)."""
     return abs(int(a[0]) - int(b[0])) + abs(int(a[1]) - int(b[1]))
 
 
+@reads()
 def is_adjacent(a: tuple, b: tuple) -> bool:
     """True if cells `a` and `b` share an edge (up, down, left or right; not diagonal)."""
     return manhattan(a, b) == 1
 
 
+@reads("objects")
 def find_objects(state: dict, type: str | None = None, color: str | None = None) -> list:
     """All objects on the grid of the given type and/or color (`None` matches any).
 
@@ -264,6 +270,7 @@ def find_objects(state: dict, type: str | None = None, color: str | None = None)
     ]
 
 
+@reads("objects")
 def find_object(state: dict, type: str, color: str | None = None) -> dict | None:
     """The first object of that type (and color, if given) on the grid, or `None`.
 
@@ -274,6 +281,7 @@ def find_object(state: dict, type: str, color: str | None = None) -> dict | None
     return found[0] if found else None
 
 
+@reads("objects", "agent_pos", "cells", "cell_states")
 def nearest_object(
     state: dict, type: str, color: str | None = None, mode: str = "unlocked"
 ) -> dict | None:
@@ -290,6 +298,7 @@ def nearest_object(
     return best
 
 
+@reads("objects", "agent_pos", "cells", "cell_states", "grid_size")
 def distance_to_nearest(
     state: dict, type: str, color: str | None = None, mode: str = "unlocked"
 ) -> int:
@@ -305,6 +314,7 @@ def distance_to_nearest(
     return path_distance(state, obj["pos"], mode)
 
 
+@reads("objects")
 def object_at(state: dict, pos: tuple) -> dict | None:
     """The object dict at cell `pos`, or `None` for an empty cell or a wall."""
     p = _pos(pos)
@@ -314,6 +324,7 @@ def object_at(state: dict, pos: tuple) -> dict | None:
     return None
 
 
+@reads("cells", "grid_size")
 def cell_type(state: dict, pos: tuple) -> str:
     """Type name of the cell at `pos`: `"empty"`, `"wall"`, `"door"`, `"key"`, ...
 
@@ -328,6 +339,7 @@ def cell_type(state: dict, pos: tuple) -> str:
     return _IDX_TO_TYPE[int(cells[x][y])]
 
 
+@reads("carrying")
 def is_carrying(state: dict, type: str | None = None, color: str | None = None) -> bool:
     """True if the agent carries an object of that type and color (`None` matches any).
 
@@ -339,21 +351,25 @@ def is_carrying(state: dict, type: str | None = None, color: str | None = None) 
     return (type is None or held["type"] == type) and (color is None or held["color"] == color)
 
 
+@reads("objects")
 def is_door_open(state: dict, color: str | None = None) -> bool:
     """True if some door of that color (any color when `None`) is open."""
     return any(d["is_open"] for d in find_objects(state, "door", color))
 
 
+@reads("objects")
 def is_door_locked(state: dict, color: str | None = None) -> bool:
     """True if some door of that color (any color when `None`) is still locked."""
     return any(d["is_locked"] for d in find_objects(state, "door", color))
 
 
+@reads("objects")
 def count_open_doors(state: dict, color: str | None = None) -> int:
     """Number of open doors of that color (all colors when `None`)."""
     return sum(1 for d in find_objects(state, "door", color) if d["is_open"])
 
 
+@reads("cells", "grid_size")
 def room_of(state: dict, pos: tuple) -> int:
     """Index of the room that contains cell `pos`, or -1 for a wall or door cell.
 
@@ -370,16 +386,19 @@ def room_of(state: dict, pos: tuple) -> int:
     return int(rooms[x, y])
 
 
+@reads("cells")
 def room_count(state: dict) -> int:
     """Number of rooms (areas enclosed by walls and doors, see `room_of`) in the layout."""
     return _rooms(state)[1]
 
 
+@reads("agent_pos", "cells", "grid_size")
 def current_room(state: dict) -> int:
     """Index of the room the agent is in (see `room_of`); -1 while it stands in a doorway."""
     return room_of(state, state["agent_pos"])
 
 
+@reads("agent_pos", "agent_dir")
 def front_pos(state: dict) -> tuple:
     """The cell (x, y) right in front of the agent (the cell `forward` would enter)."""
     x, y = state["agent_pos"]
@@ -387,11 +406,13 @@ def front_pos(state: dict) -> tuple:
     return (int(x + dx), int(y + dy))
 
 
+@reads("agent_pos", "agent_dir")
 def is_facing(state: dict, pos: tuple) -> bool:
     """True if the cell `pos` is right in front of the agent (so pickup/toggle act on it)."""
     return front_pos(state) == _pos(pos)
 
 
+@reads("objects", "agent_pos", "agent_dir")
 def facing_object(state: dict) -> dict | None:
     """The object dict in the cell in front of the agent, or `None` if nothing is there."""
     return object_at(state, front_pos(state))
@@ -400,6 +421,7 @@ def facing_object(state: dict) -> dict | None:
 _COLOR_WORD = "|".join(COLOR_NAMES)
 
 
+@reads("mission")
 def mission_color(state: dict, type: str) -> str | None:
     """The color the mission names for `type`: `"purple"` for "pick up the purple ball".
 
@@ -409,6 +431,7 @@ def mission_color(state: dict, type: str) -> str | None:
     return match.group(1) if match else None
 
 
+@reads("mission", "objects", "agent_pos", "cells", "cell_states")
 def mission_object(state: dict, type: str) -> dict | None:
     """The object on the grid that the mission names as "<color> <type>", or `None`.
 

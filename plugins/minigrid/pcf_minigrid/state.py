@@ -1,13 +1,19 @@
 """The state snapshot a MiniGrid progress program receives, and its description.
 
 :func:`snapshot` builds a fresh dict from ``env.unwrapped`` on every call: plain
-ints, strings, tuples, new lists and dicts, and new read-only numpy arrays. It
-never holds a reference to the environment's own grid, objects or lists.
+ints, strings, tuples, new lists and dicts, and read-only numpy arrays. It never
+hands out a reference to the environment's own grid, objects or lists.
+:func:`fingerprint` gives hashable stand-ins for the same fields, cheaply, for
+memoized progress programs.
 """
 
 from __future__ import annotations
 
+import itertools
+import weakref
 import zlib
+from collections.abc import Callable
+from operator import attrgetter
 from typing import Any
 
 import gymnasium as gym
@@ -17,7 +23,7 @@ from minigrid.core.constants import DIR_TO_VEC, OBJECT_TO_IDX
 from pcframework.domain import StateField
 from pcframework.errors import DomainError
 
-__all__ = ["STATE_FIELDS", "snapshot", "state_fields"]
+__all__ = ["STATE_FIELDS", "fingerprint", "snapshot", "state_fields"]
 
 _EMPTY = OBJECT_TO_IDX["empty"]
 _TYPE_IDX = dict(OBJECT_TO_IDX)
@@ -119,30 +125,88 @@ def _read_only(array: np.ndarray) -> np.ndarray:
     return array
 
 
-def snapshot(env: gym.Env) -> dict[str, Any]:
-    """Build a fresh state dict from a MiniGrid environment (any wrapper depth).
+_TOKENS = itertools.count(1)
 
-    Args:
-        env: A MiniGrid environment or a wrapper around one; it must have been reset.
 
-    Returns:
-        A new dict with the keys of :data:`STATE_FIELDS`.
+class _Layout:
+    """The layout-derived part of a snapshot, cached per env until the grid changes.
 
-    Raises:
-        DomainError: If ``env`` is not a MiniGrid environment or was not reset.
+    ``token`` is unique in the process for each layout built, so it fingerprints
+    every layout field (see :func:`fingerprint`).
     """
-    base = env.unwrapped
-    grid = getattr(base, "grid", None)
-    if grid is None or getattr(base, "agent_pos", None) is None:
-        raise DomainError("snapshot needs a reset MiniGrid environment; call env.reset() first")
-    width, height = int(grid.width), int(grid.height)
+
+    __slots__ = (
+        "grid",
+        "cells_list",
+        "things",
+        "getters",
+        "signature",
+        "token",
+        "width",
+        "height",
+        "objects",
+        "cells",
+        "cell_states",
+        "layout_key",
+    )
+
+
+def _getter(obj: Any) -> Callable[[Any], Any]:
+    """Reads what the snapshot takes from ``obj`` (type, color, door state, box content)."""
+    names = ["type", "color", "contains"]
+    names += [n for n in ("is_open", "is_locked") if hasattr(obj, n)]
+    read = attrgetter(*names)
+    if obj.contains is None and obj.type != "box":
+        return read
+    inner_read = attrgetter("type", "color")
+
+    def read_with_inner(o: Any) -> Any:
+        inner = o.contains
+        return (read(o), None if inner is None else inner_read(inner))
+
+    return read_with_inner
+
+
+def _signature(things: list[Any], getters: list[Callable[[Any], Any]]) -> list[Any]:
+    """Everything the snapshot reads from the grid's non-wall objects."""
+    return [get(obj) for get, obj in zip(getters, things, strict=True)]
+
+
+_LAYOUTS: weakref.WeakKeyDictionary[Any, _Layout] = weakref.WeakKeyDictionary()
+
+
+def _layout(base: Any) -> _Layout:
+    """The cached layout of ``base`` if its grid is unchanged, else a new one.
+
+    Unchanged means: the same grid object, the same object in every cell (by
+    identity) and the same type, color, door state and box content of every
+    non-wall object.
+    """
+    grid = base.grid
     cellsv = grid.grid
+    lay = _LAYOUTS.get(base)
+    if (
+        lay is not None
+        and lay.grid is grid
+        and cellsv == lay.cells_list  # WorldObj has no __eq__: an identity comparison
+        and _signature(lay.things, lay.getters) == lay.signature
+    ):
+        return lay
+    lay = _build_layout(grid, cellsv)
+    _LAYOUTS[base] = lay
+    return lay
+
+
+def _build_layout(grid: Any, cellsv: list[Any]) -> _Layout:
+    width, height = int(grid.width), int(grid.height)
     types = [_EMPTY if obj is None else _TYPE_IDX[obj.type] for obj in cellsv]
     cell_states = np.zeros((height, width), dtype=np.int8)
     objects: list[dict[str, Any]] = []
+    things: list[Any] = []
     flat = np.frombuffer(bytes(types), dtype=np.int8)
     for k in np.flatnonzero(flat > _WALL).tolist():
         obj = cellsv[k]
+        things.append(obj)
         kind = obj.type
         is_open = bool(getattr(obj, "is_open", False))
         is_locked = bool(getattr(obj, "is_locked", False))
@@ -164,6 +228,46 @@ def snapshot(env: gym.Env) -> dict[str, Any]:
         )
     cells = flat.reshape(height, width).T.copy()
     cell_states = cell_states.T.copy()
+    lay = _Layout()
+    lay.grid = grid
+    lay.cells_list = list(cellsv)
+    lay.things = things
+    lay.getters = [_getter(obj) for obj in things]
+    lay.signature = _signature(things, lay.getters)
+    lay.token = next(_TOKENS)
+    lay.width, lay.height = width, height
+    lay.objects = objects
+    lay.cells = _read_only(cells)  # the owners stay here; snapshots get read-only views
+    lay.cell_states = _read_only(cell_states)
+    lay.layout_key = zlib.crc32(cells.tobytes() + cell_states.tobytes())
+    return lay
+
+
+def _base(env: gym.Env) -> Any:
+    base = env.unwrapped
+    if getattr(base, "grid", None) is None or getattr(base, "agent_pos", None) is None:
+        raise DomainError("snapshot needs a reset MiniGrid environment; call env.reset() first")
+    return base
+
+
+def snapshot(env: gym.Env) -> dict[str, Any]:
+    """Build a fresh state dict from a MiniGrid environment (any wrapper depth).
+
+    The layout part (objects, cells, door states) is computed once per layout
+    and cached on the side; every call still returns new dicts and lists and
+    read-only array views, so changing the result changes nothing else.
+
+    Args:
+        env: A MiniGrid environment or a wrapper around one; it must have been reset.
+
+    Returns:
+        A new dict with the keys of :data:`STATE_FIELDS`.
+
+    Raises:
+        DomainError: If ``env`` is not a MiniGrid environment or was not reset.
+    """
+    base = _base(env)
+    lay = _layout(base)
     ax, ay = (int(v) for v in base.agent_pos)
     direction = int(base.agent_dir)
     dx, dy = (int(v) for v in DIR_TO_VEC[direction])
@@ -173,12 +277,50 @@ def snapshot(env: gym.Env) -> dict[str, Any]:
         "agent_dir": direction,
         "front_pos": (ax + dx, ay + dy),
         "carrying": None if held is None else {"type": str(held.type), "color": str(held.color)},
-        "objects": objects,
-        "grid_size": (width, height),
-        "cells": _read_only(cells),
-        "cell_states": _read_only(cell_states),
-        "layout_key": zlib.crc32(cells.tobytes() + cell_states.tobytes()),
+        "objects": [
+            {**o, "contains": None if o["contains"] is None else dict(o["contains"])}
+            for o in lay.objects
+        ],
+        "grid_size": (lay.width, lay.height),
+        "cells": lay.cells.view(),
+        "cell_states": lay.cell_states.view(),
+        "layout_key": lay.layout_key,
         "step_count": int(base.step_count),
         "max_steps": int(base.max_steps),
         "mission": str(base.mission),
+    }
+
+
+def fingerprint(env: gym.Env) -> dict[str, Any]:
+    """A hashable stand-in for every snapshot field, without building the snapshot.
+
+    Equal fingerprints of a field mean equal values of that field in
+    :func:`snapshot` (within one process): the layout fields all map to the
+    cached layout's token, which changes whenever the layout could have.
+
+    Args:
+        env: A reset MiniGrid environment or a wrapper around one.
+
+    Returns:
+        A dict with the keys of :data:`STATE_FIELDS`.
+    """
+    base = _base(env)
+    token = _layout(base).token
+    pos = base.agent_pos
+    pos = (pos[0], pos[1])  # equal raw positions give equal int positions in the snapshot
+    direction = base.agent_dir
+    held = base.carrying
+    return {
+        "agent_pos": pos,
+        "agent_dir": direction,
+        "front_pos": (pos, direction),
+        "carrying": None if held is None else (held.type, held.color),
+        "objects": token,
+        "grid_size": token,
+        "cells": token,
+        "cell_states": token,
+        "layout_key": token,
+        "step_count": base.step_count,
+        "max_steps": base.max_steps,
+        "mission": base.mission,
     }
