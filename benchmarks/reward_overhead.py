@@ -1,29 +1,40 @@
 """Throughput cost of the reward stage: PPO with and without RewardVecEnvWrapper.
 
 Trains PPO on ``minigrid/doorkey-8x8`` (16 DummyVecEnv envs, n_steps 256, batch 512,
-4 epochs, ImgObsWrapper + flatten + MlpPolicy) in interleaved rounds (the order
-alternates each round), one fresh model per configuration and round, and prints
-env steps per CPU second (the primary measure on a shared machine) and per wall
-second, each as a ratio to plain PPO measured in the same round (median over rounds):
+4 epochs, MlpPolicy on the plugin's policy input, the one-hot 7x7 view that ``pcf run``
+trains on) with every configuration below. Each configuration has one model that keeps
+training; a round gives each model one chunk of ``--steps`` env steps (one rollout and
+its update), in an order that rotates every round. Printed per configuration:
+
+- env steps per CPU second and per wall second, and the cost: one minus the median over
+  rounds of the configuration's rate divided by plain PPO's rate in the same round (so
+  drifts of the machine's speed between rounds cancel);
+- the in-run share: the time spent inside the progress calls and the reward wrapper's
+  own code, timed inside the same training, as a fraction of its wall time (less noisy
+  than the throughput ratio; it includes a few microseconds of timer overhead per step).
+
+Configurations:
 
 - ``plain``: no wrapper, sparse task reward.
 - ``wrapper+free``: progress binning + inverse-sqrt bonus fed by three attribute
-  reads: the reward stage's own cost (ProgressInfoWrapper, info copies, binning,
+  reads: the reward stage's own cost (ProgressInfoWrapper, info keys, binning,
   counts, bonus).
 - ``wrapper+python``: the same fed by a plain Python stand-in progress function
   that scans the grid (has key, door open, three Manhattan distances).
-- ``wrapper+sandbox:<reply>``: the same fed by a hand-written reference reply of
-  pcf-minigrid compiled by the sandbox and run on ``domain.snapshot`` each step:
-  the whole cost of progress counts as a user runs it.
+- ``wrapper+sandbox:<reply>``: a hand-written reference reply of pcf-minigrid
+  compiled by the sandbox and run on ``domain.snapshot`` at every step (memo off).
+- ``wrapper+memo:<reply>``: the same program as ``pcf run`` calls it: memoized on the
+  state fields it reads (``pcframework.program.memo``), with the domain's fingerprint.
 
 FetchPush (8 envs, PPO MultiInputPolicy, n_steps 128, batch 256) runs the same way
-(plain vs a sandboxed reference reply) when the MuJoCo plugin works; otherwise it
-is skipped with a message. Also printed: the CPU cost of the wrapper's core on fixed
-arrays and, per env step, of the env, the snapshot and each sandboxed program.
+(plain vs a sandboxed reference reply, memo off and on) when the MuJoCo plugin works;
+otherwise it is skipped with a message. Also printed: the CPU cost of the wrapper's core
+on fixed arrays and, per env step, of the env and of each progress function on one
+fixed state (where a memo always hits after the first call).
 
 Run::
 
-    .venv/bin/python benchmarks/reward_overhead.py --rounds 5 --steps 4096
+    .venv/bin/python benchmarks/reward_overhead.py --rounds 20
 """
 
 from __future__ import annotations

@@ -93,7 +93,7 @@ class ProgramMemo:
         *,
         size: int = 16384,
         verify_every: int = 256,
-        probe_calls: int = 4096,
+        probe_calls: int = 1024,
         min_hit_rate: float = 0.2,
     ) -> None:
         self.program = program

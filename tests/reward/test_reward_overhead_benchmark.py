@@ -1,0 +1,55 @@
+"""benchmarks/reward_overhead.py runs (on a tiny suite) and prints every column it documents."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "reward_overhead.py"
+
+
+@pytest.fixture(scope="module")
+def bench():
+    pytest.importorskip("pcf_minigrid")
+    spec = importlib.util.spec_from_file_location("reward_overhead", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["reward_overhead"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_tiny_suite_reports_costs_shares_and_memo_hits(bench, capsys):
+    suite = bench.minigrid_suite(["minimal"])
+    suite.n_envs = 2
+    suite.ppo_kwargs = {"n_steps": 32, "batch_size": 32, "n_epochs": 1}
+    bench.run_suite(suite, rounds=2, steps=64, coef=0.01)
+    out = capsys.readouterr().out
+    assert "in-run share" in out and "us/step" in out
+    for config in ("plain", "wrapper+free", "wrapper+sandbox:minimal", "wrapper+memo:minimal"):
+        assert config in out
+    assert "memo hit rate" in out
+
+
+def test_timed_wrappers_give_the_same_rewards_as_the_plain_ones(bench):
+    """The timing subclasses only time: same rewards as the library wrappers."""
+    import numpy as np
+
+    suite = bench.minigrid_suite(["minimal"])
+    suite.n_envs = 2
+    spec = suite.configs["wrapper+sandbox:minimal"]
+    clock = bench.Clock()
+    plain, _ = bench.build_venv(suite, spec, 0.01)
+    timed, _ = bench.build_venv(suite, spec, 0.01, clock)
+    for venv in (plain, timed):
+        venv.seed(3)
+        venv.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        actions = rng.integers(0, 7, size=2)
+        _, r1, _, _ = plain.step(actions)
+        _, r2, _, _ = timed.step(actions)
+        np.testing.assert_allclose(r1, r2)
+    assert clock.progress > 0 and clock.wrapper > 0
