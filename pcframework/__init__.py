@@ -26,6 +26,7 @@ from pcframework.domain import (  # noqa: E402
     StateField,
     Task,
     TrainingDefaults,
+    reads,
 )
 from pcframework.errors import (  # noqa: E402
     ConfigError,
@@ -77,6 +78,7 @@ __all__ = [
     "list_domains",
     "list_tasks",
     "load_config",
+    "reads",
     "register_domain",
     "register_task",
     "run",
