@@ -271,17 +271,26 @@ def _evaluate(payload: dict[str, Any]) -> dict[str, Any]:
     torch.set_num_threads(int(payload.get("torch_threads", 1)))
     out = Path(payload["out_dir"])
     program = _compile(payload)
-    model = algorithm_class(payload["algo"]).load(out / "model.zip", device="cpu")
+    make = job_env_factory(payload, program, for_eval=True)
+    load_env = None
+    if (payload.get("hyperparams") or {}).get("replay_buffer_class"):
+        # SB3 rebuilds a HerReplayBuffer on load and needs an env for it (goal spaces)
+        from stable_baselines3.common.vec_env import DummyVecEnv
+
+        load_env = DummyVecEnv([make])
+    model = algorithm_class(payload["algo"]).load(out / "model.zip", env=load_env, device="cpu")
     deterministic = bool(payload.get("deterministic", False))
     result = evaluate_policy_success(
         lambda obs: model.predict(obs, deterministic=deterministic)[0],
-        job_env_factory(payload, program, for_eval=True),
+        make,
         seeds=list(payload["eval_seeds"]),
         episodes=int(payload["eval_episodes"]),
         success_key=payload["task"].success_key,
         trace_key="pcf_progress" if program is not None else None,
         trace_episodes=3 if program is not None else 0,
     )
+    if load_env is not None:
+        load_env.close()
     data = {"status": "ok", "job_id": payload["job_id"], **result.to_dict()}
     write_json(out / payload.get("eval_file", "eval.json"), data)
     return data

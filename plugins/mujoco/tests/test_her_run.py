@@ -1,0 +1,44 @@
+"""The main job on a HER task: trains SAC + HerReplayBuffer and evaluates the saved models.
+
+Loading a model trained with ``HerReplayBuffer`` needs an env (SB3 rebuilds the buffer);
+the evaluation job used to load without one, so every Fetch evaluation failed.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pcframework as pcf
+from pcframework.config import RunConfig
+
+
+def test_fetch_reach_run_evaluates_candidates_and_baselines(tmp_path):
+    cfg = RunConfig.model_validate(
+        {
+            "task": "mujoco/fetch-reach",
+            "out": str(tmp_path / "runs"),
+            "workers": 2,
+            "baselines": ["sparse"],
+            "program": {"samples": 1, "probe_episodes": 1, "probe_steps": 8},
+            "eval": {"seeds": 1, "episodes": 2},
+            "selection": {"window_episodes": 4},
+            "training": {
+                "steps": 600,
+                "n_envs": 2,
+                "hyperparams": {
+                    "buffer_size": 2000,
+                    "batch_size": 32,
+                    "learning_starts": 250,
+                    "policy_kwargs": {"net_arch": [32, 32]},
+                },
+            },
+        }
+    )
+    result = pcf.run(config=cfg)
+    report = json.loads((result.run_dir / "report.json").read_text())
+    assert report["selected"]["eval_success_mean"] is not None
+    for baseline in report["baselines"]:
+        assert baseline["status"] == "ok"
+        assert baseline["eval_success_mean"] is not None
+    evals = json.loads((result.run_dir / "eval.json").read_text())["results"]
+    assert all(r["status"] == "ok" for r in evals.values()), evals
