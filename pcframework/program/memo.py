@@ -109,6 +109,7 @@ class ProgramMemo:
         self.verified = 0
         self._table: dict[Hashable, tuple[float, ...]] = {}
         self._until_verify = self.verify_every
+        self._probed = False
         if self.reads is not None and len(self.reads) > 0:
             get = itemgetter(*self.reads)
             self._key: Callable[[Mapping[str, Any]], Any] = (
@@ -176,15 +177,18 @@ class ProgramMemo:
         if len(table) >= self.size:
             table.clear()
         table[key] = out
-        if self.misses + self.hits == self.probe_calls and self.hits < (
-            self.min_hit_rate * self.probe_calls
-        ):
-            self.enabled = False
-            self.reason = (
-                f"hit rate {self.hits / self.probe_calls:.0%} over the first "
-                f"{self.probe_calls} calls is below {self.min_hit_rate:.0%}"
-            )
-            table.clear()
+        calls = self.misses + self.hits
+        if not self._probed and calls >= self.probe_calls:
+            # checked on the first miss at or after the probe length (a run of hits there
+            # only raises the rate, so it cannot hide a low one)
+            self._probed = True
+            if self.hits < self.min_hit_rate * calls:
+                self.enabled = False
+                self.reason = (
+                    f"hit rate {self.hits / calls:.0%} over the first {calls} calls is "
+                    f"below {self.min_hit_rate:.0%}"
+                )
+                table.clear()
         return out
 
     def _verify(self, found: tuple[float, ...], state: Mapping[str, Any]) -> tuple[float, ...]:

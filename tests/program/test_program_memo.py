@@ -241,3 +241,13 @@ def test_a_program_error_is_not_cached():
         with pytest.raises(ProgramRuntimeError):
             memo(lambda: {"x": 0})
     assert memo.stats()["misses"] == 2
+
+
+def test_the_probe_is_judged_even_when_its_last_call_is_a_hit():
+    program, calls = _counting_program()
+    memo = ProgramMemo(program, frozenset({"x"}), probe_calls=10, min_hit_rate=0.5, verify_every=0)
+    xs = [0, 1, 2, 3, 4, 5, 6, 7, 8, 8, 9, 10]  # call 10 is a hit; the rate stays low
+    for x in xs:
+        memo(lambda x=x: {"x": x})
+    assert not memo.enabled
+    assert "hit rate" in memo.stats()["off_reason"]
