@@ -54,6 +54,37 @@ def _interleaved(variants: dict[str, Callable[[], None]], rounds: int) -> dict[s
 # -- MiniGrid ----------------------------------------------------------------------
 
 
+def _stepper(env: Any, actions: list[Any]) -> Callable[[Callable[[], None] | None], Any]:
+    """``loop(extra)`` steps ``env`` through ``actions``, calling ``extra`` after each step."""
+
+    def loop(extra: Callable[[], None] | None) -> Callable[[], None]:
+        def run() -> None:
+            for a in actions:
+                _, _, terminated, truncated, _ = env.step(a)
+                if terminated or truncated:
+                    env.reset()
+                if extra is not None:
+                    extra()
+
+        return run
+
+    return loop
+
+
+def _per_step_calls(
+    domain: Any, env: Any, task: Any, program: Any
+) -> tuple[Callable[[], None], Callable[[], None]]:
+    """The per-step extras: the snapshot alone, and the snapshot plus the program."""
+
+    def snap() -> None:
+        domain.snapshot(env, task)
+
+    def prog() -> None:
+        program(domain.snapshot(env, task))
+
+    return snap, prog
+
+
 def bench_minigrid(
     task_ids: tuple[str, ...] = (
         "doorkey-8x8",
@@ -78,24 +109,8 @@ def bench_minigrid(
         env = domain.make_env(task)
         env.reset(seed=0)
 
-        def loop(
-            extra: Callable[[], None] | None, env: Any = env, actions: list[int] = actions
-        ) -> Callable[[], None]:
-            def run() -> None:
-                for a in actions:
-                    _, _, terminated, truncated, _ = env.step(a)
-                    if terminated or truncated:
-                        env.reset()
-                    if extra is not None:
-                        extra()
-
-            return run
-
-        def snap(env: Any = env, task: Any = task) -> None:
-            domain.snapshot(env, task)
-
-        def prog(env: Any = env, task: Any = task, program: Any = program) -> None:
-            program(domain.snapshot(env, task))
+        loop = _stepper(env, actions)
+        snap, prog = _per_step_calls(domain, env, task, program)
 
         def prog_cold(env: Any = env, task: Any = task, program: Any = program) -> None:
             F.cache_clear()
@@ -182,24 +197,8 @@ def mujoco_section(
         env.action_space.seed(0)
         actions = [env.action_space.sample() for _ in range(steps)]
 
-        def loop(
-            extra: Callable[[], None] | None, env: Any = env, actions: list[Any] = actions
-        ) -> Callable[[], None]:
-            def run() -> None:
-                for a in actions:
-                    _, _, terminated, truncated, _ = env.step(a)
-                    if terminated or truncated:
-                        env.reset()
-                    if extra is not None:
-                        extra()
-
-            return run
-
-        def snap(env: Any = env, task: Any = task) -> None:
-            domain.snapshot(env, task)
-
-        def prog(env: Any = env, task: Any = task, program: Any = program) -> None:
-            program(domain.snapshot(env, task))
+        loop = _stepper(env, actions)
+        snap, prog = _per_step_calls(domain, env, task, program)
 
         state = domain.snapshot(env, task)
 
