@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import inspect
 import re
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Hashable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -274,6 +274,41 @@ class Domain:
             A mapping from every field name to a hashable value, or ``None``.
         """
         return None
+
+    def fingerprinter(
+        self, env: gym.Env, task: Task, fields: Sequence[str]
+    ) -> Callable[[], tuple[Hashable, ...] | None] | None:
+        """A function of no arguments giving the fingerprints of ``fields`` for ``env``.
+
+        The memo calls it on every step instead of :meth:`fingerprint`, so a
+        domain can skip computing the fingerprints of fields the program does not
+        read. The contract: each call returns
+        ``tuple(self.fingerprint(env, task)[f] for f in fields)`` for the env's
+        state at that moment (or ``None`` where :meth:`fingerprint` would). The
+        default does exactly that; it is ``None`` when the domain does not
+        override :meth:`fingerprint`. Override it only to make it cheaper.
+
+        Args:
+            env: One environment, the same object on every call of the result
+                (bound once, after its first reset).
+            task: The task being trained.
+            fields: The state fields the program reads, in the memo's order.
+
+        Returns:
+            The bound function, or ``None`` to fingerprint the snapshot instead.
+        """
+        if type(self).fingerprint is Domain.fingerprint:
+            return None
+        names = tuple(fields)
+
+        def fingerprints() -> tuple[Hashable, ...] | None:
+            fps = self.fingerprint(env, task)
+            try:
+                return None if fps is None else tuple(fps[f] for f in names)
+            except KeyError:  # a field the state lacks: the program reports it
+                return None
+
+        return fingerprints
 
     def feature_library(self, task: Task) -> FeatureLibrary:
         """Return the helpers a progress program for ``task`` may call."""

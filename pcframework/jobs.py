@@ -25,6 +25,7 @@ import json
 import os
 import pickle
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +60,33 @@ class ProgressOf:
         if memo is None or not memo.enabled:
             return self.program(domain.snapshot(env, task))
         return memo(lambda: domain.snapshot(env, task), domain.fingerprint(env, task))
+
+    def bind(self, env: Any) -> Callable[[], tuple[float, ...]]:
+        """The progress of ``env``'s current state, as a function of no arguments.
+
+        Same results as ``self(env)``; cheaper per call, because the domain's
+        :meth:`~pcframework.domain.Domain.fingerprinter` for the program's read
+        fields is bound to ``env`` once. :class:`ProgressInfoWrapper` binds each
+        env on its first reset.
+        """
+        memo, domain, task, program = self.memo, self.domain, self.task, self.program
+
+        def build() -> Any:
+            return domain.snapshot(env, task)
+
+        if memo is None or not memo.enabled:  # off stays off
+            return lambda: program(build())
+        key_of = domain.fingerprinter(env, task, memo.reads)
+        call_key = memo.call_key
+        if key_of is None:
+            return lambda: call_key(None, build)
+
+        def progress() -> tuple[float, ...]:
+            if memo.enabled:
+                return call_key(key_of(), build)
+            return program(build())
+
+        return progress
 
     def stats(self) -> dict[str, Any] | None:
         """The memo's statistics, or ``None`` when memoization is off by configuration."""

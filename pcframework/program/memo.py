@@ -150,18 +150,38 @@ class ProgramMemo:
         """
         if not self.enabled:
             return self.program(build_state())
-        state = None
         if fingerprints is None:
+            return self.call_key(None, build_state)
+        try:
+            key = self._key(fingerprints)
+        except KeyError:
+            return self.program(build_state())
+        return self.call_key(key, build_state)
+
+    def call_key(
+        self, key: tuple[Hashable, ...] | None, build_state: Callable[[], Mapping[str, Any]]
+    ) -> tuple[float, ...]:
+        """The program's result, given the fingerprints of the read fields.
+
+        Args:
+            key: ``tuple(fingerprints[f] for f in self.reads)`` from the domain
+                (:meth:`pcframework.domain.Domain.fingerprinter`), or ``None`` to
+                fingerprint the snapshot's values.
+            build_state: Builds the state snapshot (called only on a miss when
+                ``key`` is given).
+
+        Returns:
+            The program's validated output.
+        """
+        if not self.enabled:
+            return self.program(build_state())
+        state = None
+        if key is None:
             state = build_state()
             try:
                 key = tuple(fingerprint_value(state[f]) for f in self.reads)  # type: ignore[union-attr]
             except (KeyError, TypeError):
                 return self.program(state)  # the program reports the missing field
-        else:
-            try:
-                key = self._key(fingerprints)
-            except KeyError:
-                return self.program(build_state())
         table = self._table
         found = table.get(key)
         if found is not None:

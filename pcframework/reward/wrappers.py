@@ -51,20 +51,52 @@ class BonusCollapseWarning(UserWarning):
 class ProgressInfoWrapper(gym.Wrapper):
     """Put the progress of the current state into ``info["pcf_progress"]``.
 
+    The value is a read-only float64 array, one number per declared variable.
+
     Args:
         env: The environment.
         progress_of: Called with the wrapped env after ``reset()`` and after every
             ``step()``; returns one number per declared variable. For the terminal
-            step it sees the terminal state (SB3 autoresets later, outside).
+            step it sees the terminal state (SB3 autoresets later, outside). When
+            it has a ``bind(env)`` method (as :class:`pcframework.jobs.ProgressOf`
+            does), the function of no arguments that returns is called instead,
+            bound once on the first reset; it returns tuples of floats, and the
+            same tuple object again means the same values (a memo hit).
     """
 
     def __init__(self, env: gym.Env, progress_of: Callable[[gym.Env], Sequence[float]]) -> None:
         super().__init__(env)
         self.progress_of = progress_of
 
+    @property
+    def progress_of(self) -> Callable[[gym.Env], Sequence[float]]:
+        """The progress function (setting it drops the binding)."""
+        return self._progress_of
+
+    @progress_of.setter
+    def progress_of(self, fn: Callable[[gym.Env], Sequence[float]]) -> None:
+        self._progress_of = fn
+        self._bound: Callable[[], Sequence[float]] | None = None
+        self._reuse = False
+        self._last_out: Any = None
+        self._last_values: np.ndarray | None = None
+
     def _values(self) -> np.ndarray:
-        values = np.array(self.progress_of(self.env), dtype=np.float64)
-        return values if values.ndim == 1 else values.reshape(-1)
+        bound = self._bound
+        if bound is None:
+            bind = getattr(self.progress_of, "bind", None)
+            env, progress_of = self.env, self.progress_of
+            self._reuse = bind is not None
+            bound = self._bound = bind(env) if bind is not None else lambda: progress_of(env)
+        out = bound()
+        if out is self._last_out and self._reuse:  # a memo hit: the same tuple again
+            return self._last_values  # type: ignore[return-value]
+        values = np.array(out, dtype=np.float64)
+        if values.ndim != 1:
+            values = values.reshape(-1)
+        values.flags.writeable = False
+        self._last_out, self._last_values = out, values
+        return values
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         """Reset and add the reset state's progress to ``info``."""

@@ -383,6 +383,7 @@ def _run_episodes(
 ) -> list[dict[str, Any]]:
     names = [f.name for f in fields] if fields is not None else None
     states: list[dict[str, Any]] = []
+    prints = _FingerprintCheck(domain, task, env, found)
     for episode in range(episodes):
         obs, _info = env.reset(seed=seed + episode)
         env.action_space.seed(seed + episode)
@@ -391,6 +392,7 @@ def _run_episodes(
         if state is None:
             return states
         states.append(state)
+        prints.check(state)
         for _ in range(rollout_steps):
             before = copy.deepcopy(state)
             obs, _reward, terminated, truncated, info = env.step(env.action_space.sample())
@@ -409,9 +411,82 @@ def _run_episodes(
             if state is None:
                 return states
             states.append(state)
+            prints.check(state)
             if terminated or truncated:
                 break
     return states
+
+
+class _FingerprintCheck:
+    """Checks Domain.fingerprint and Domain.fingerprinter against the snapshots of a rollout.
+
+    Equal fingerprints of a field must mean equal snapshot values of it, and the
+    bound fingerprinter must return what ``fingerprint`` gives for its fields.
+    """
+
+    def __init__(self, domain: Domain, task: Task, env: Any, found: _TaskProblems) -> None:
+        self.domain, self.task, self.env, self.found = domain, task, env, found
+        self.on = type(domain).fingerprint is not Domain.fingerprint
+        self.seen: dict[tuple[str, Any], Any] = {}
+        self.bound: Any = None
+        self.fields: tuple[str, ...] = ()
+
+    def check(self, state: dict[str, Any]) -> None:
+        if not self.on:
+            return
+        try:
+            fps = self.domain.fingerprint(self.env, self.task)
+        except Exception as exc:
+            self._fail(f"domain.fingerprint(env, task) failed: {_err(exc)}")
+            return
+        if fps is None:
+            return
+        if set(fps) != set(state):
+            self._fail(
+                f"domain.fingerprint keys {sorted(fps)} differ from the snapshot's "
+                f"{sorted(state)}; give one fingerprint per state field"
+            )
+            return
+        for name, value in state.items():
+            try:
+                first = self.seen.setdefault((name, fps[name]), value)
+            except TypeError:
+                self._fail(f"the fingerprint of field {name!r} is not hashable")
+                return
+            if first is not value and not _same(first, value):
+                self._fail(
+                    f"the fingerprint of field {name!r} was the same for two different values; "
+                    "fingerprint() must change whenever the snapshot's value does"
+                )
+                return
+        self._check_bound(fps)
+
+    def _check_bound(self, fps: Mapping[str, Any]) -> None:
+        if self.bound is None:
+            self.fields = tuple(sorted(fps))
+            try:
+                self.bound = self.domain.fingerprinter(self.env, self.task, self.fields) or False
+            except Exception as exc:
+                self._fail(f"domain.fingerprinter(env, task, fields) failed: {_err(exc)}")
+                return
+        if self.bound is False:
+            return
+        try:
+            got = self.bound()
+        except Exception as exc:
+            self._fail(f"the function from domain.fingerprinter failed: {_err(exc)}")
+            return
+        want = tuple(fps[f] for f in self.fields)
+        if got != want:
+            self._fail(
+                "domain.fingerprinter(env, task, fields)() differs from "
+                "tuple(domain.fingerprint(env, task)[f] for f in fields); it must return "
+                "exactly those values"
+            )
+
+    def _fail(self, message: str) -> None:
+        self.found.add(message)
+        self.on = False
 
 
 def _check_obs(env: Any, obs: Any, found: _TaskProblems, where: str) -> None:

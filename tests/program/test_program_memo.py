@@ -251,3 +251,59 @@ def test_the_probe_is_judged_even_when_its_last_call_is_a_hit():
         memo(lambda x=x: {"x": x})
     assert not memo.enabled
     assert "hit rate" in memo.stats()["off_reason"]
+
+
+def test_call_key_with_and_without_a_key_agrees_with_call():
+    program, calls = _counting_program()
+    memo = ProgramMemo(program, frozenset({"x"}), verify_every=0)
+    assert memo.call_key(("k7",), lambda: {"x": 7}) == (14.0,)
+    assert memo.call_key(("k7",), lambda: {"x": 999}) == (14.0,)  # a hit: the state is not built
+    assert memo.call_key(None, lambda: {"x": 3}) == (6.0,)  # fingerprinted from the snapshot
+    assert memo({"x": 3}.copy) == (6.0,)
+    assert len(calls) == 2
+
+
+def test_default_fingerprinter_follows_fingerprint_and_bind_matches_call():
+    from pcframework.domain import Domain
+    from pcframework.jobs import ProgressOf
+
+    class Env:
+        def __init__(self) -> None:
+            self.unwrapped = self
+            self.x, self.y = 0, 0
+
+    class Plain(Domain):
+        name = "plain-fp"
+
+        def snapshot(self, env, task):
+            return {"x": env.x, "y": env.y}
+
+    class Printed(Plain):
+        def fingerprint(self, env, task):
+            return {"x": ("x", env.x), "y": ("y", env.y)}
+
+    env = Env()
+    assert Plain().fingerprinter(env, None, ("x",)) is None
+    bound = Printed().fingerprinter(env, None, ("y", "x"))
+    env.x, env.y = 4, 5
+    assert bound() == (("y", 5), ("x", 4))
+    assert Printed().fingerprinter(env, None, ("x", "nope"))() is None  # the program reports it
+
+    def prog(state):
+        return (float(state["x"]), 0.0)
+
+    class Compiled:
+        source = "def progress(state):\n    return (float(state['x']), 0.0)\n"
+        entry = "progress"
+
+        def __call__(self, state):
+            return prog(state)
+
+    for dom in (Plain(), Printed()):
+        of = ProgressOf(dom, None, Compiled())
+        assert of.memo is not None and of.memo.reads == ("x",)
+        progress = of.bind(env)
+        for x in [1, 1, 2, 1, 3, 3]:
+            env.x, env.y = x, x * 10
+            assert progress() == of(env) == (float(x), 0.0)
+        assert of.stats()["hits"] > 0

@@ -55,6 +55,45 @@ def test_progress_info_wrapper_sees_terminal_state():
     np.testing.assert_array_equal(info["pcf_progress"], [1.0, 0.0])
 
 
+class _Bindable:
+    """A progress function with ``bind``, returning one cached tuple per position."""
+
+    def __init__(self) -> None:
+        self.cache: dict[int, tuple[float, ...]] = {}
+        self.bound = 0
+
+    def bind(self, env):
+        self.bound += 1
+
+        def progress():
+            pos = env.unwrapped.pos
+            return self.cache.setdefault(pos, (float(pos), float(env.unwrapped.length - pos)))
+
+        return progress
+
+
+def test_progress_info_values_are_read_only_and_bound_once():
+    fn = _Bindable()
+    env = ProgressInfoWrapper(ChainEnv(length=3), fn)
+    _, info = env.reset()
+    first = info["pcf_progress"]
+    assert not first.flags.writeable
+    with pytest.raises(ValueError):
+        first[0] = 9.0
+    _, _, _, _, info = env.step(0)  # stays at 0: the same tuple, so the same array
+    assert info["pcf_progress"] is first
+    _, _, _, _, info = env.step(1)
+    np.testing.assert_array_equal(info["pcf_progress"], [1.0, 2.0])
+    np.testing.assert_array_equal(first, [0.0, 3.0])  # the earlier array is unchanged
+    assert fn.bound == 1
+    env.progress_of = chain_progress  # a new function drops the binding
+    _, _, _, _, info = env.step(1)
+    np.testing.assert_array_equal(info["pcf_progress"], [2.0, 1.0])
+    _, _, _, _, info2 = env.step(0)
+    _, _, _, _, info3 = env.step(1)
+    assert info3["pcf_progress"] is not info["pcf_progress"]  # plain functions: fresh arrays
+
+
 def test_bonus_added_and_extrinsic_kept():
     venv = wrap(make_venv())
     venv.reset()

@@ -327,3 +327,51 @@ def test_the_real_program_stage_rejects_bad_replies(body: str, expected: str) ->
     assert message.startswith("reference reply 1 (toy-0) ")
     assert expected in message
     assert "\n" not in message
+
+
+class _Fingerprinted(ToyDomain):
+    """ToyDomain with a correct fingerprint: the fields' own values."""
+
+    def fingerprint(self, env: gym.Env, task: Task) -> dict[str, Any]:
+        base = env.unwrapped
+        return {"x": float(base.pos[0]), "t": float(base.pos[1]), "history": tuple(base.history)}
+
+
+def test_a_correct_fingerprint_and_the_default_fingerprinter_pass() -> None:
+    report = check_domain(_Fingerprinted(), tasks=["walk"], **DOUBLES)
+    assert report.ok, report.format()
+
+
+def test_a_fingerprint_that_misses_a_change_is_reported() -> None:
+    class Stale(_Fingerprinted):
+        def fingerprint(self, env: gym.Env, task: Task) -> dict[str, Any]:
+            return {**super().fingerprint(env, task), "x": 0.0}  # the same for every x
+
+    text = " ".join(messages(check_domain(Stale(), tasks=["walk"], **DOUBLES)))
+    assert "the fingerprint of field 'x' was the same for two different values" in text
+
+
+def test_a_fingerprinter_that_disagrees_with_fingerprint_is_reported() -> None:
+    class Disagrees(_Fingerprinted):
+        def fingerprinter(self, env: gym.Env, task: Task, fields: Any) -> Any:
+            return lambda: tuple(0 for _ in fields)
+
+    text = " ".join(messages(check_domain(Disagrees(), tasks=["walk"], **DOUBLES)))
+    assert "domain.fingerprinter(env, task, fields)() differs from" in text
+
+
+def test_unhashable_or_incomplete_fingerprints_are_reported() -> None:
+    class Unhashable(_Fingerprinted):
+        def fingerprint(self, env: gym.Env, task: Task) -> dict[str, Any]:
+            return {**super().fingerprint(env, task), "history": list(env.unwrapped.history)}
+
+    class Incomplete(_Fingerprinted):
+        def fingerprint(self, env: gym.Env, task: Task) -> dict[str, Any]:
+            fps = super().fingerprint(env, task)
+            del fps["t"]
+            return fps
+
+    text = " ".join(messages(check_domain(Unhashable(), tasks=["walk"], **DOUBLES)))
+    assert "the fingerprint of field 'history' is not hashable" in text
+    text = " ".join(messages(check_domain(Incomplete(), tasks=["walk"], **DOUBLES)))
+    assert "domain.fingerprint keys ['history', 'x'] differ from the snapshot's" in text

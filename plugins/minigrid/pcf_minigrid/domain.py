@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -63,6 +64,12 @@ class MiniGridDomain(Domain):
     def fingerprint(self, env: gym.Env, task: Task) -> dict[str, Any]:
         """Hashable stand-ins for the snapshot's fields (see :func:`.state.fingerprint`)."""
         return state.fingerprint(env)
+
+    def fingerprinter(
+        self, env: gym.Env, task: Task, fields: Sequence[str]
+    ) -> Callable[[], tuple[Any, ...]] | None:
+        """Fingerprints of ``fields`` only, bound to ``env`` (see :func:`.state.fingerprinter`)."""
+        return state.fingerprinter(env, tuple(fields))
 
     def feature_library(self, task: Task) -> FeatureLibrary:
         """Cached BFS distances plus object, door, room and facing queries."""

@@ -4,7 +4,8 @@
 ints, strings, tuples, new lists and dicts, and read-only numpy arrays. It never
 hands out a reference to the environment's own grid, objects or lists.
 :func:`fingerprint` gives hashable stand-ins for the same fields, cheaply, for
-memoized progress programs.
+memoized progress programs, and :func:`fingerprinter` the same for a few fields,
+bound to one env.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from minigrid.core.constants import DIR_TO_VEC, OBJECT_TO_IDX
 from pcframework.domain import StateField
 from pcframework.errors import DomainError
 
-__all__ = ["STATE_FIELDS", "fingerprint", "snapshot", "state_fields"]
+__all__ = ["STATE_FIELDS", "fingerprint", "fingerprinter", "snapshot", "state_fields"]
 
 _EMPTY = OBJECT_TO_IDX["empty"]
 _TYPE_IDX = dict(OBJECT_TO_IDX)
@@ -139,7 +140,7 @@ class _Layout:
         "grid",
         "cells_list",
         "things",
-        "getters",
+        "read_signature",
         "signature",
         "token",
         "width",
@@ -151,25 +152,31 @@ class _Layout:
     )
 
 
-def _getter(obj: Any) -> Callable[[Any], Any]:
-    """Reads what the snapshot takes from ``obj`` (type, color, door state, box content)."""
-    names = ["type", "color", "contains"]
-    names += [n for n in ("is_open", "is_locked") if hasattr(obj, n)]
-    read = attrgetter(*names)
-    if obj.contains is None and obj.type != "box":
-        return read
-    inner_read = attrgetter("type", "color")
+def _signature_reader(things: list[Any]) -> Callable[[], tuple[Any, ...]]:
+    """A function of no arguments reading everything the snapshot takes from ``things``.
 
-    def read_with_inner(o: Any) -> Any:
-        inner = o.contains
-        return (read(o), None if inner is None else inner_read(inner))
-
-    return read_with_inner
-
-
-def _signature(things: list[Any], getters: list[Callable[[Any], Any]]) -> list[Any]:
-    """Everything the snapshot reads from the grid's non-wall objects."""
-    return [get(obj) for get, obj in zip(getters, things, strict=True)]
+    That is the type, color and content (by identity) of every non-wall object,
+    the open and locked state of those that have one, and the type and color of
+    what a box (or any object that held something when the layout was built)
+    contains. The reads are compiled into one expression: this check runs on
+    every step of a memoized program, and one flat tuple is several times
+    cheaper than a tuple per object.
+    """
+    parts = []
+    for i, obj in enumerate(things):
+        o = f"o{i}"
+        parts += [f"{o}.type", f"{o}.color", f"{o}.contains"]
+        parts += [f"{o}.{n}" for n in ("is_open", "is_locked") if hasattr(obj, n)]
+        if obj.contains is not None or obj.type == "box":
+            parts.append(
+                f"(None if {o}.contains is None else ({o}.contains.type, {o}.contains.color))"
+            )
+    args = ", ".join(f"o{i}" for i in range(len(things)))
+    # only fixed attribute names and generated argument names go into the source
+    source = f"def bind({args}):\n    return lambda: ({', '.join(parts)}{',' if parts else ''})\n"
+    scope: dict[str, Any] = {}
+    exec(compile(source, "<pcf_minigrid layout signature>", "exec"), scope)
+    return scope["bind"](*things)
 
 
 _LAYOUTS: weakref.WeakKeyDictionary[Any, _Layout] = weakref.WeakKeyDictionary()
@@ -182,19 +189,23 @@ def _layout(base: Any) -> _Layout:
     identity) and the same type, color, door state and box content of every
     non-wall object.
     """
-    grid = base.grid
-    cellsv = grid.grid
     lay = _LAYOUTS.get(base)
-    if (
-        lay is not None
-        and lay.grid is grid
-        and cellsv == lay.cells_list  # WorldObj has no __eq__: an identity comparison
-        and _signature(lay.things, lay.getters) == lay.signature
-    ):
+    if lay is not None and _unchanged(lay, base):
         return lay
-    lay = _build_layout(grid, cellsv)
+    grid = base.grid
+    lay = _build_layout(grid, grid.grid)
     _LAYOUTS[base] = lay
     return lay
+
+
+def _unchanged(lay: _Layout, base: Any) -> bool:
+    """Whether ``lay`` still describes the grid of ``base`` (see :func:`_layout`)."""
+    grid = base.grid
+    return (
+        lay.grid is grid
+        and grid.grid == lay.cells_list  # WorldObj has no __eq__: an identity comparison
+        and lay.read_signature() == lay.signature
+    )
 
 
 def _build_layout(grid: Any, cellsv: list[Any]) -> _Layout:
@@ -232,8 +243,8 @@ def _build_layout(grid: Any, cellsv: list[Any]) -> _Layout:
     lay.grid = grid
     lay.cells_list = list(cellsv)
     lay.things = things
-    lay.getters = [_getter(obj) for obj in things]
-    lay.signature = _signature(things, lay.getters)
+    lay.read_signature = _signature_reader(things)
+    lay.signature = lay.read_signature()
     lay.token = next(_TOKENS)
     lay.width, lay.height = width, height
     lay.objects = objects
@@ -291,6 +302,35 @@ def snapshot(env: gym.Env) -> dict[str, Any]:
     }
 
 
+def _fp_agent_pos(base: Any) -> tuple[Any, Any]:
+    pos = base.agent_pos
+    return (pos[0], pos[1])  # equal raw positions give equal int positions in the snapshot
+
+
+def _fp_front_pos(base: Any) -> tuple[tuple[Any, Any], Any]:
+    pos = base.agent_pos
+    return ((pos[0], pos[1]), base.agent_dir)
+
+
+def _fp_carrying(base: Any) -> tuple[str, str] | None:
+    held = base.carrying
+    return None if held is None else (held.type, held.color)
+
+
+# The fingerprint of each non-layout field, read off the base env; every layout field's
+# fingerprint is the cached layout's token.
+_FIELD_FINGERPRINTS: dict[str, Callable[[Any], Any]] = {
+    "agent_pos": _fp_agent_pos,
+    "agent_dir": attrgetter("agent_dir"),
+    "front_pos": _fp_front_pos,
+    "carrying": _fp_carrying,
+    "step_count": attrgetter("step_count"),
+    "max_steps": attrgetter("max_steps"),
+    "mission": attrgetter("mission"),
+}
+_LAYOUT_FIELDS = ("objects", "grid_size", "cells", "cell_states", "layout_key")
+
+
 def fingerprint(env: gym.Env) -> dict[str, Any]:
     """A hashable stand-in for every snapshot field, without building the snapshot.
 
@@ -305,22 +345,52 @@ def fingerprint(env: gym.Env) -> dict[str, Any]:
         A dict with the keys of :data:`STATE_FIELDS`.
     """
     base = _base(env)
-    token = _layout(base).token
-    pos = base.agent_pos
-    pos = (pos[0], pos[1])  # equal raw positions give equal int positions in the snapshot
-    direction = base.agent_dir
-    held = base.carrying
-    return {
-        "agent_pos": pos,
-        "agent_dir": direction,
-        "front_pos": (pos, direction),
-        "carrying": None if held is None else (held.type, held.color),
-        "objects": token,
-        "grid_size": token,
-        "cells": token,
-        "cell_states": token,
-        "layout_key": token,
-        "step_count": base.step_count,
-        "max_steps": base.max_steps,
-        "mission": base.mission,
+    out = dict.fromkeys(_LAYOUT_FIELDS, _layout(base).token)
+    for name, get in _FIELD_FINGERPRINTS.items():
+        out[name] = get(base)
+    return out
+
+
+def fingerprinter(env: gym.Env, fields: tuple[str, ...]) -> Callable[[], tuple[Any, ...]] | None:
+    """``fingerprint(env)`` of ``fields`` only, as a function of no arguments bound to ``env``.
+
+    Each call returns ``tuple(fingerprint(env)[f] for f in fields)`` for the env's
+    state at that moment, computing only those fields, in one compiled expression
+    (it runs on every step of a memoized program). The layout check runs against
+    the layout this function saw last, without the process-wide lookup, and once
+    per call however many layout fields are asked for.
+
+    Args:
+        env: A reset MiniGrid environment or a wrapper around one (the same
+            object on every call).
+        fields: Snapshot field names.
+
+    Returns:
+        The function, or ``None`` when a name is not a snapshot field.
+    """
+    base = _base(env)
+    if any(f not in _FIELD_FINGERPRINTS and f not in _LAYOUT_FIELDS for f in fields):
+        return None
+    seen: list[_Layout | None] = [None]
+
+    def token(base: Any) -> int:
+        lay = seen[0]
+        if lay is None or not _unchanged(lay, base):
+            lay = seen[0] = _layout(base)
+        return lay.token
+
+    # one compiled expression per field set: ``(g0(base), t, ...)`` with ``t`` the token
+    getters = {
+        f"g{i}": _FIELD_FINGERPRINTS[f] for i, f in enumerate(fields) if f not in _LAYOUT_FIELDS
     }
+    items = ["t" if f in _LAYOUT_FIELDS else f"g{i}(base)" for i, f in enumerate(fields)]
+    body = "t = token(base)\n        " if "t" in items else ""
+    source = (
+        f"def bind({', '.join(['base', 'token', *getters])}):\n"
+        "    def fingerprints():\n"
+        f"        {body}return ({', '.join(items)}{',' if items else ''})\n"
+        "    return fingerprints\n"
+    )
+    scope: dict[str, Any] = {}
+    exec(compile(source, "<pcf_minigrid fingerprinter>", "exec"), scope)
+    return scope["bind"](base, token, *getters.values())

@@ -179,3 +179,77 @@ def test_memo_off_by_configuration_calls_the_program_every_step():
     env = next(iter(_rollout("doorkey-8x8", 0)))
     assert plain(env) == program(domain.snapshot(env, task))
     assert plain.stats() is None
+
+
+FIELD_SETS = [
+    *[(f,) for f in state.fingerprint(next(iter(_rollout("doorkey-8x8", 0))))],
+    ("carrying", "objects"),
+    ("agent_pos", "carrying", "cell_states", "cells", "objects"),
+    ("agent_dir", "front_pos", "step_count"),
+    tuple(sorted(f.name for f in state.STATE_FIELDS)),
+]
+
+
+@pytest.mark.parametrize("task_id", ["doorkey-8x8", "keycorridor-s3r3", "obstructedmaze-1dl"])
+def test_fingerprinter_gives_the_fingerprint_of_its_fields(task_id):
+    """Domain.fingerprinter's contract: one bound function per field set, equal to fingerprint."""
+    task = _task(task_id)
+    rollout = _rollout(task_id, 400, seed=2)
+    env = next(rollout)
+    bound = {fields: domain.fingerprinter(env, task, fields) for fields in FIELD_SETS}
+    for env_now in [env, *rollout]:
+        assert env_now is env  # one env object, reset in place between episodes
+        full = state.fingerprint(env)
+        for fields, fn in bound.items():
+            assert fn() == tuple(full[f] for f in fields), fields
+
+
+def test_fingerprinter_refuses_a_field_the_state_lacks():
+    task = _task("doorkey-8x8")
+    env = next(iter(_rollout("doorkey-8x8", 0)))
+    assert domain.fingerprinter(env, task, ("carrying", "no_such_field")) is None
+
+
+@pytest.mark.parametrize("task_id", ["doorkey-8x8", "keycorridor-s3r3", "multiroom-n4-s5"])
+def test_bound_memoized_replies_give_exactly_the_direct_results(task_id):
+    """ProgressOf.bind (what ProgressInfoWrapper calls) is exact on every step."""
+    task = _task(task_id)
+    for reply in domain.reference_replies(task):
+        program = pcf.compile_program(reply.text, task)
+        memoized = ProgressOf(domain, task, program, memoize=True)
+        memoized.memo.verify_every = 0
+        rollout = _rollout(task_id, 300, seed=3)
+        env = next(rollout)
+        progress = memoized.bind(env)
+        for env_now in [env, *rollout]:
+            assert progress() == program(domain.snapshot(env_now, task)), reply.note
+        assert memoized.stats()["hit_rate"] > 0.5, reply.note
+
+
+def test_in_place_changes_of_objects_give_a_new_layout_token():
+    """Door state, box content and even a color changed in place are seen by the check."""
+    from minigrid.core.world_object import Ball, Box
+
+    task = _task("doorkey-8x8")
+    env = next(iter(_rollout("doorkey-8x8", 0)))
+    base = env.unwrapped
+    tokens = domain.fingerprinter(env, task, ("objects",))
+    door = next(o for o in base.grid.grid if o is not None and o.type == "door")
+    seen = [tokens()]
+    door.is_locked = False
+    door.is_open = True
+    seen.append(tokens())
+    key = next(o for o in base.grid.grid if o is not None and o.type == "key")
+    key.color = "blue"
+    seen.append(tokens())
+    base.grid.set(1, 1, Box("red", contains=None))
+    seen.append(tokens())
+    base.grid.get(1, 1).contains = Ball("green")
+    seen.append(tokens())
+    base.grid.get(1, 1).contains.color = "purple"
+    seen.append(tokens())
+    assert len(set(seen)) == len(seen)
+    assert tokens() == seen[-1]  # unchanged: the same token
+    objects = domain.snapshot(env, task)["objects"]
+    box = next(o for o in objects if o["type"] == "box")
+    assert box["contains"] == {"type": "ball", "color": "purple"}
