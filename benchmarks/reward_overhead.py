@@ -4,14 +4,25 @@ Trains PPO on ``minigrid/doorkey-8x8`` (16 DummyVecEnv envs, n_steps 256, batch 
 4 epochs, MlpPolicy on the plugin's policy input, the one-hot 7x7 view that ``pcf run``
 trains on) with every configuration below. Each configuration has one model that keeps
 training; a round gives each model one chunk of ``--steps`` env steps (one rollout and
-its update), in an order that rotates every round. Printed per configuration:
+its update), in an order that rotates every round.
+
+Every model starts from the same seed and keeps its own random streams, and the bonus
+coefficient is 0 by default: the reward stage still runs in full on every step (progress,
+binning, counts, bonus, info keys), but the rewards stay those of plain PPO. So every
+configuration trains on exactly the same env steps as plain PPO (checked: the policy
+weights after training are bitwise equal, and the run prints whether they were), and
+the throughput ratio is the reward stage's cost alone, not a difference between what
+differently trained policies do in the env. ``--coef 0.01`` measures with a live bonus.
+
+Printed per configuration:
 
 - env steps per CPU second and per wall second, and the cost: one minus the median over
   rounds of the configuration's rate divided by plain PPO's rate in the same round (so
-  drifts of the machine's speed between rounds cancel);
+  drifts of the machine's speed between rounds cancel); these rounds run untimed;
 - the in-run share: the time spent inside the progress calls and the reward wrapper's
-  own code, timed inside the same training, as a fraction of its wall time (less noisy
-  than the throughput ratio; it includes a few microseconds of timer overhead per step).
+  own code as a fraction of the training's wall time, timed from inside in extra
+  rounds after those (it includes the timers' own cost, well under a microsecond per
+  step).
 
 Configurations:
 
@@ -40,6 +51,7 @@ Run::
 from __future__ import annotations
 
 import argparse
+import random
 import statistics
 import time
 import warnings
@@ -188,49 +200,69 @@ def minigrid_suite(reply_names: list[str]) -> Suite:
 
 
 class Clock:
-    """Seconds spent in the reward stage's own code during one configuration's training."""
+    """Seconds spent in the reward stage's own code during one configuration's training.
+
+    Timing is off until :meth:`start`: it is installed on the attached wrapper
+    instances then and removed by :meth:`stop`, so the rounds that measure
+    throughput run the library's wrappers exactly as ``pcf run`` does.
+    """
 
     def __init__(self) -> None:
         self.progress = 0.0
         self.wrapper = 0.0
+        self.envs: list[ProgressInfoWrapper] = []
+        self.venv: RewardVecEnvWrapper | None = None
 
+    def start(self) -> None:
+        """Time every progress call and the vectorized wrapper's own code."""
+        for env in self.envs:
+            env._values = self._timed_values(env)  # type: ignore[method-assign]
+        if self.venv is not None:
+            outer, inner = self.venv, self.venv.venv
+            inner.step_wait = self._timed_inner(type(inner).step_wait.__get__(inner))  # type: ignore[method-assign]
+            outer.step_wait = self._timed_outer(type(outer).step_wait.__get__(outer))  # type: ignore[method-assign]
 
-class TimedProgressInfoWrapper(ProgressInfoWrapper):
-    """ProgressInfoWrapper that adds the time of each progress call to a :class:`Clock`."""
+    def stop(self) -> None:
+        """Back to the untimed wrappers."""
+        for env in self.envs:
+            env.__dict__.pop("_values", None)
+        if self.venv is not None:
+            self.venv.__dict__.pop("step_wait", None)
+            self.venv.venv.__dict__.pop("step_wait", None)
 
-    def __init__(self, env: gym.Env, progress_of: Callable[[gym.Env], Any], clock: Clock) -> None:
-        super().__init__(env, progress_of)
-        self.clock = clock
+    def _timed_values(self, env: ProgressInfoWrapper) -> Callable[[], Any]:
+        values = type(env)._values.__get__(env)
+        counter = time.perf_counter
 
-    def _values(self) -> np.ndarray:
-        t0 = time.perf_counter()
-        out = super()._values()
-        self.clock.progress += time.perf_counter() - t0
-        return out
-
-
-class TimedRewardVecEnvWrapper(RewardVecEnvWrapper):
-    """RewardVecEnvWrapper that adds its own time (not the wrapped envs') to a :class:`Clock`."""
-
-    clock: Clock
-
-    def step_wait(self) -> Any:
-        """Step; the time outside the inner ``step_wait`` is the wrapper's own."""
-        t0 = time.perf_counter()
-        inner = self.venv.step_wait
-
-        def timed_inner() -> Any:
-            t1 = time.perf_counter()
-            out = inner()
-            self.clock.wrapper -= time.perf_counter() - t1
+        def timed() -> Any:
+            t0 = counter()
+            out = values()
+            self.progress += counter() - t0
             return out
 
-        self.venv.step_wait = timed_inner  # type: ignore[method-assign]
-        try:
-            return super().step_wait()
-        finally:
-            del self.venv.step_wait
-            self.clock.wrapper += time.perf_counter() - t0
+        return timed
+
+    def _timed_inner(self, step_wait: Callable[[], Any]) -> Callable[[], Any]:
+        counter = time.perf_counter
+
+        def timed() -> Any:  # the envs' time is not the wrapper's: subtract it
+            t0 = counter()
+            out = step_wait()
+            self.wrapper -= counter() - t0
+            return out
+
+        return timed
+
+    def _timed_outer(self, step_wait: Callable[[], Any]) -> Callable[[], Any]:
+        counter = time.perf_counter
+
+        def timed() -> Any:
+            t0 = counter()
+            out = step_wait()
+            self.wrapper += counter() - t0
+            return out
+
+        return timed
 
 
 def _progress_fn(spec: Any) -> Callable[[gym.Env], Any]:
@@ -245,7 +277,8 @@ def build_venv(suite: Suite, spec: Any, coef: float, clock: Clock | None = None)
         suite: The suite.
         spec: The configuration (``None`` for plain PPO).
         coef: Bonus coefficient.
-        clock: When given, the reward stage's own time is added to it.
+        clock: When given, the wrappers are attached to it (timed between its
+            ``start()`` and ``stop()``).
 
     Returns:
         ``(venv, progress_fn)``; ``progress_fn`` is shared by the envs (``None`` for plain).
@@ -255,10 +288,9 @@ def build_venv(suite: Suite, spec: Any, coef: float, clock: Clock | None = None)
     def one() -> gym.Env:
         env = suite.make()
         if progress_fn is not None:
+            env = ProgressInfoWrapper(env, progress_fn)
             if clock is not None:
-                env = TimedProgressInfoWrapper(env, progress_fn, clock)
-            else:
-                env = ProgressInfoWrapper(env, progress_fn)
+                clock.envs.append(env)
         return suite.obs_wrap(env)
 
     venv = DummyVecEnv([one for _ in range(suite.n_envs)])
@@ -272,10 +304,9 @@ def build_venv(suite: Suite, spec: Any, coef: float, clock: Clock | None = None)
         observation_space=venv.observation_space,
         n_envs=suite.n_envs,
     )
-    if clock is None:
-        return RewardVecEnvWrapper(venv, binning=binning, bonus=bonus), progress_fn
-    wrapped = TimedRewardVecEnvWrapper(venv, binning=binning, bonus=bonus)
-    wrapped.clock = clock
+    wrapped = RewardVecEnvWrapper(venv, binning=binning, bonus=bonus)
+    if clock is not None:
+        clock.venv = wrapped
     return wrapped, progress_fn
 
 
@@ -342,9 +373,11 @@ def breakdown(suite: Suite, calls: int = 400) -> None:
         if spec is None:
             continue
         fn = _progress_fn(spec)
+        bind = getattr(fn, "bind", None)  # as ProgressInfoWrapper calls it
+        call = bind(env) if bind is not None else (lambda fn=fn: fn(env))
         t0 = time.process_time()
         for _ in range(calls):  # the same state every call: a memo hits after the first
-            fn(env)
+            call()
         parts.append(
             f"{config.removeprefix('wrapper+')} {(time.process_time() - t0) / calls * 1e6:.1f}"
         )
@@ -352,7 +385,9 @@ def breakdown(suite: Suite, calls: int = 400) -> None:
     print(f"[{suite.name}] cpu-us per env step: " + ", ".join(parts), flush=True)
 
 
-def run_suite(suite: Suite, rounds: int, steps: int, coef: float) -> None:
+def run_suite(
+    suite: Suite, rounds: int, steps: int, coef: float, timed_rounds: int | None = None
+) -> None:
     """Train every configuration in interleaved chunks; print rates and ratios to plain.
 
     Each configuration gets one PPO model that keeps training across rounds; a
@@ -360,8 +395,14 @@ def run_suite(suite: Suite, rounds: int, steps: int, coef: float) -> None:
     ``steps`` is ``n_envs * n_steps``), in an order that rotates every round. The
     cost of a configuration is one minus the median over rounds of its rate divided
     by plain's rate in the same round, so drifts of the machine's speed between
-    rounds cancel.
+    rounds cancel. All models start from one seed and each keeps its own random
+    streams, so with ``coef`` 0 they all see the same env steps as plain PPO.
+    ``timed_rounds`` more rounds (default ``rounds // 4``, at least 1) then time
+    the reward stage from inside for the in-run share; the throughput rounds run
+    untimed.
     """
+    if timed_rounds is None:
+        timed_rounds = max(1, rounds // 4)
     name, configs = suite.name, suite.configs
     cpu: dict[str, list[float]] = {c: [] for c in configs}
     wall: dict[str, list[float]] = {c: [] for c in configs}
@@ -369,37 +410,58 @@ def run_suite(suite: Suite, rounds: int, steps: int, coef: float) -> None:
     fns: dict[str, Any] = {}
     clocks: dict[str, Clock] = {c: Clock() for c in configs}
     learn_s: dict[str, float] = {c: 0.0 for c in configs}
-    for i, config in enumerate(configs):
+    rngs: dict[str, Any] = {}  # each model's own random streams (torch's is process-wide)
+
+    def chunk(config: str) -> tuple[float, float]:
+        _set_rng_state(rngs[config])
+        out = time_chunk(models[config], steps)
+        rngs[config] = _rng_state()
+        return out
+
+    for config in configs:
         venv, fns[config] = build_venv(suite, configs[config], coef, clocks[config])
+        # one seed for all: with coef 0 every model then sees the same env steps
         models[config] = PPO(
-            suite.policy, venv, seed=i, device="cpu", verbose=0, **suite.ppo_kwargs
+            suite.policy, venv, seed=0, device="cpu", verbose=0, **suite.ppo_kwargs
         )
+        rngs[config] = _rng_state()
     names = list(configs)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", BonusCollapseWarning)
         for config in names:  # warm-up chunk, not timed
-            models[config].learn(total_timesteps=steps, reset_num_timesteps=False)
-        for clock in clocks.values():
-            clock.progress = clock.wrapper = 0.0
-        for r in range(rounds):
+            chunk(config)
+        for r in range(rounds + timed_rounds):
             shift = r % len(names)
             order = names[shift:] + names[:shift]
             if r % 2:
                 order.reverse()
+            timed = r >= rounds  # the last rounds time the reward stage from inside
             for config in order:
-                c, w = time_chunk(models[config], steps)
-                cpu[config].append(c)
-                wall[config].append(w)
-                learn_s[config] += steps / w
-            if (r + 1) % max(1, rounds // 5) == 0 or r + 1 == rounds:
+                if timed:
+                    clocks[config].start()
+                c, w = chunk(config)
+                if timed:
+                    clocks[config].stop()
+                    learn_s[config] += steps / w
+                else:
+                    cpu[config].append(c)
+                    wall[config].append(w)
+            if (r + 1) % max(1, rounds // 5) == 0 and not timed:
                 line = ", ".join(f"{c} {cpu[c][-1]:.0f}" for c in configs)
                 print(f"[{name}] round {r + 1}: steps per cpu-s: {line}", flush=True)
     for model in models.values():
         model.get_env().close()
+    same = {c: _params_digest(models[c]) == _params_digest(models["plain"]) for c in configs}
     print(
         f"\n[{name}] {rounds} interleaved rounds x {steps} steps per config, "
-        f"{suite.n_envs} envs, PPO {suite.ppo_kwargs}"
+        f"{suite.n_envs} envs, PPO {suite.ppo_kwargs}, bonus coef {coef:g}"
     )
+    if coef == 0:
+        odd = [c for c, ok in same.items() if not ok]
+        print(
+            "same trajectory as plain (bitwise-equal policy weights after training): "
+            + ("every configuration" if not odd else f"NOT for {', '.join(odd)}")
+        )
     print(
         f"{'config':<34} {'cpu steps/s':>11} {'ratio':>6} {'cost':>6}"
         f" {'wall steps/s':>12} {'ratio':>6} {'in-run share':>12} {'us/step':>8}"
@@ -414,13 +476,33 @@ def run_suite(suite: Suite, rounds: int, steps: int, coef: float) -> None:
             memo = f"  memo hit rate {stats['hit_rate']:.0%}"
         own = clocks[config].progress + clocks[config].wrapper
         share = own / learn_s[config] if learn_s[config] else 0.0
-        per_step = own / (rounds * steps) * 1e6
+        per_step = own / (timed_rounds * steps) * 1e6
         print(
             f"{config:<34} {statistics.median(cpu[config]):>11.0f} {r_cpu:>6.3f} {1 - r_cpu:>6.1%}"
             f" {statistics.median(wall[config]):>12.0f} {r_wall:>6.3f}"
             f" {share:>12.1%} {per_step:>8.1f}{memo}"
         )
     print(flush=True)
+
+
+def _rng_state() -> tuple[Any, Any, Any]:
+    return torch.get_rng_state(), np.random.get_state(), random.getstate()
+
+
+def _set_rng_state(state: tuple[Any, Any, Any]) -> None:
+    torch.set_rng_state(state[0])
+    np.random.set_state(state[1])
+    random.setstate(state[2])
+
+
+def _params_digest(model: Any) -> str:
+    """A digest of the policy's weights (equal digests: the same training)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for tensor in model.policy.state_dict().values():
+        h.update(tensor.detach().cpu().numpy().tobytes())
+    return h.hexdigest()
 
 
 def fetch_suite(reply: str) -> Suite | None:
@@ -474,7 +556,14 @@ def main() -> None:
     parser.add_argument(
         "--fetch-steps", type=int, default=1024, help="env steps per Fetch chunk (one rollout)"
     )
-    parser.add_argument("--coef", type=float, default=0.01)
+    parser.add_argument(
+        "--coef",
+        type=float,
+        default=0.0,
+        help="bonus coefficient; 0 (the default) leaves the rewards as they are, so every "
+        "configuration trains on the same trajectory as plain PPO and the ratio is the "
+        "reward stage's cost alone (the bonus is still computed on every step)",
+    )
     parser.add_argument(
         "--replies",
         nargs="*",

@@ -77,16 +77,10 @@ class ProgressOf:
         if memo is None or not memo.enabled:  # off stays off
             return lambda: program(build())
         key_of = domain.fingerprinter(env, task, memo.reads)
-        call_key = memo.call_key
         if key_of is None:
+            call_key = memo.call_key
             return lambda: call_key(None, build)
-
-        def progress() -> tuple[float, ...]:
-            if memo.enabled:
-                return call_key(key_of(), build)
-            return program(build())
-
-        return progress
+        return memo.bind(key_of, build)
 
     def stats(self) -> dict[str, Any] | None:
         """The memo's statistics, or ``None`` when memoization is off by configuration."""

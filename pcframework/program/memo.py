@@ -158,6 +158,40 @@ class ProgramMemo:
             return self.program(build_state())
         return self.call_key(key, build_state)
 
+    def bind(
+        self,
+        key_of: Callable[[], tuple[Hashable, ...] | None],
+        build_state: Callable[[], Mapping[str, Any]],
+    ) -> Callable[[], tuple[float, ...]]:
+        """``lambda: self.call_key(key_of(), build_state)``, with the hit in one frame.
+
+        The common case, a hit with no check due, runs inside the returned
+        function; everything else (a miss, a due check, the probe, a memo that
+        is off) goes through :meth:`call_key`, so the results and the counts are
+        the same.
+
+        Args:
+            key_of: The fingerprints of the read fields now (see :meth:`call_key`).
+            build_state: Builds the state snapshot.
+        """
+        table_get = self._table.get  # the table is only ever cleared, never replaced
+        program, call_key = self.program, self.call_key
+
+        def progress() -> tuple[float, ...]:
+            if not self.enabled:
+                return program(build_state())
+            key = key_of()
+            found = table_get(key)
+            if found is not None:
+                left = self._until_verify - 1
+                if left > 0 or not self.verify_every:
+                    self._until_verify = left
+                    self.hits += 1
+                    return found
+            return call_key(key, build_state)
+
+        return progress
+
     def call_key(
         self, key: tuple[Hashable, ...] | None, build_state: Callable[[], Mapping[str, Any]]
     ) -> tuple[float, ...]:

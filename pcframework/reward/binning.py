@@ -134,7 +134,7 @@ class ProgressNormalizer:
         y = self._as_values(values, self.n_envs)
         y = y * self.sign if self._flip else y.copy()
         if self.training:
-            np.maximum(self.extreme, y.max(axis=0), out=self.extreme)
+            np.maximum(self.extreme, np.maximum.reduce(y, axis=0), out=self.extreme)
         return self._normalize(y, None)
 
     def _normalize(self, y: np.ndarray, ids: np.ndarray | None) -> np.ndarray:
@@ -392,7 +392,7 @@ class ProgressBinning(_NormalizedBinning):
         return int(self._bins_max.sum()) + 1
 
     def _key_of(self, u: np.ndarray) -> np.ndarray:
-        return self.discretize(u).sum(axis=1)
+        return np.add.reduce(self.discretize(u), axis=1)
 
 
 class JointBinning(_NormalizedBinning):

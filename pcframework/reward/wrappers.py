@@ -51,7 +51,12 @@ class BonusCollapseWarning(UserWarning):
 class ProgressInfoWrapper(gym.Wrapper):
     """Put the progress of the current state into ``info["pcf_progress"]``.
 
-    The value is a read-only float64 array, one number per declared variable.
+    The value is a tuple of numbers, one per declared variable: the progress
+    function's output as it returned it when that is a tuple (a compiled
+    program's validated output is a tuple of floats), else its values flattened
+    into a tuple of floats. A tuple costs nothing to store and cannot be changed
+    by whoever reads the info; :class:`RewardVecEnvWrapper` turns the rows of
+    all envs into one array per step.
 
     Args:
         env: The environment.
@@ -60,8 +65,7 @@ class ProgressInfoWrapper(gym.Wrapper):
             step it sees the terminal state (SB3 autoresets later, outside). When
             it has a ``bind(env)`` method (as :class:`pcframework.jobs.ProgressOf`
             does), the function of no arguments that returns is called instead,
-            bound once on the first reset; it returns tuples of floats, and the
-            same tuple object again means the same values (a memo hit).
+            bound once on the first reset.
     """
 
     def __init__(self, env: gym.Env, progress_of: Callable[[gym.Env], Sequence[float]]) -> None:
@@ -77,26 +81,17 @@ class ProgressInfoWrapper(gym.Wrapper):
     def progress_of(self, fn: Callable[[gym.Env], Sequence[float]]) -> None:
         self._progress_of = fn
         self._bound: Callable[[], Sequence[float]] | None = None
-        self._reuse = False
-        self._last_out: Any = None
-        self._last_values: np.ndarray | None = None
 
-    def _values(self) -> np.ndarray:
+    def _values(self) -> tuple[float, ...]:
         bound = self._bound
         if bound is None:
             bind = getattr(self.progress_of, "bind", None)
             env, progress_of = self.env, self.progress_of
-            self._reuse = bind is not None
             bound = self._bound = bind(env) if bind is not None else lambda: progress_of(env)
         out = bound()
-        if out is self._last_out and self._reuse:  # a memo hit: the same tuple again
-            return self._last_values  # type: ignore[return-value]
-        values = np.array(out, dtype=np.float64)
-        if values.ndim != 1:
-            values = values.reshape(-1)
-        values.flags.writeable = False
-        self._last_out, self._last_values = out, values
-        return values
+        if type(out) is tuple:
+            return out
+        return tuple(np.asarray(out, dtype=np.float64).reshape(-1).tolist())
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         """Reset and add the reset state's progress to ``info``."""
@@ -211,12 +206,15 @@ class _RewardCore:
         bonus = np.asarray(self.bonus.compute(keys, progress, dones), dtype=np.float64)
         ext = rewards.tolist()
         bl = bonus.tolist()
-        for i, info in enumerate(infos):
-            info[EXTRINSIC_KEY] = ext[i]
-            info[BONUS_KEY] = bl[i]
         if keys is not None:
-            for info, key in zip(infos, keys.tolist(), strict=True):
+            for info, e, b, key in zip(infos, ext, bl, keys.tolist(), strict=True):
+                info[EXTRINSIC_KEY] = e
+                info[BONUS_KEY] = b
                 info[KEY_KEY] = key
+        else:
+            for info, e, b in zip(infos, ext, bl, strict=True):
+                info[EXTRINSIC_KEY] = e
+                info[BONUS_KEY] = b
         total = sum(bl)
         self.steps += self.n_envs
         self._log_bonus += total

@@ -307,3 +307,20 @@ def test_default_fingerprinter_follows_fingerprint_and_bind_matches_call():
             env.x, env.y = x, x * 10
             assert progress() == of(env) == (float(x), 0.0)
         assert of.stats()["hits"] > 0
+
+
+def test_bound_memo_counts_and_checks_like_call_key():
+    """The one-frame hit path gives the same results, hits, misses and checks."""
+    program_a, calls_a = _counting_program()
+    program_b, calls_b = _counting_program()
+    a = ProgramMemo(program_a, frozenset({"x"}), verify_every=4)
+    b = ProgramMemo(program_b, frozenset({"x"}), verify_every=4)
+    now = {"x": 0}
+    bound = b.bind(lambda: (now["x"],), lambda: dict(now))
+    for i in range(200):
+        now["x"] = (i * 7) % 5
+        assert bound() == a.call_key((now["x"],), lambda: dict(now)) == (now["x"] * 2.0,)
+    assert a.stats() == b.stats() and len(calls_a) == len(calls_b)
+    assert b.stats()["verified"] == 48  # every 4th of the 195 hits
+    b.enabled = False
+    assert bound() == (now["x"] * 2.0,) and b.stats()["hits"] == a.stats()["hits"]

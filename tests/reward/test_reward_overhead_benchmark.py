@@ -34,7 +34,7 @@ def test_tiny_suite_reports_costs_shares_and_memo_hits(bench, capsys):
 
 
 def test_timed_wrappers_give_the_same_rewards_as_the_plain_ones(bench):
-    """The timing subclasses only time: same rewards as the library wrappers."""
+    """The clock only times: same rewards as the library wrappers, and it comes off again."""
     import numpy as np
 
     suite = bench.minigrid_suite(["minimal"])
@@ -47,9 +47,25 @@ def test_timed_wrappers_give_the_same_rewards_as_the_plain_ones(bench):
         venv.seed(3)
         venv.reset()
     rng = np.random.default_rng(0)
-    for _ in range(40):
+    for i in range(40):
+        if i == 10:
+            clock.start()
+        if i == 30:
+            clock.stop()
+            seen = (clock.progress, clock.wrapper)
         actions = rng.integers(0, 7, size=2)
         _, r1, _, _ = plain.step(actions)
         _, r2, _, _ = timed.step(actions)
         np.testing.assert_allclose(r1, r2)
     assert clock.progress > 0 and clock.wrapper > 0
+    assert (clock.progress, clock.wrapper) == seen  # stopped: the library wrappers again
+    assert "_values" not in clock.envs[0].__dict__ and "step_wait" not in timed.__dict__
+
+
+def test_zero_coef_runs_follow_plain_ppo_exactly(bench, capsys):
+    suite = bench.minigrid_suite(["minimal"])
+    suite.n_envs = 2
+    suite.ppo_kwargs = {"n_steps": 32, "batch_size": 32, "n_epochs": 1}
+    bench.run_suite(suite, rounds=2, steps=64, coef=0.0)
+    out = capsys.readouterr().out
+    assert "same trajectory as plain (bitwise-equal policy weights after training): every" in out

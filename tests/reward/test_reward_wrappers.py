@@ -72,26 +72,24 @@ class _Bindable:
         return progress
 
 
-def test_progress_info_values_are_read_only_and_bound_once():
+def test_progress_info_values_are_tuples_and_bound_once():
     fn = _Bindable()
     env = ProgressInfoWrapper(ChainEnv(length=3), fn)
     _, info = env.reset()
     first = info["pcf_progress"]
-    assert not first.flags.writeable
-    with pytest.raises(ValueError):
-        first[0] = 9.0
-    _, _, _, _, info = env.step(0)  # stays at 0: the same tuple, so the same array
+    assert first == (0.0, 3.0) and type(first) is tuple
+    _, _, _, _, info = env.step(0)  # stays at 0: the function's own cached tuple, as is
     assert info["pcf_progress"] is first
     _, _, _, _, info = env.step(1)
-    np.testing.assert_array_equal(info["pcf_progress"], [1.0, 2.0])
-    np.testing.assert_array_equal(first, [0.0, 3.0])  # the earlier array is unchanged
+    assert info["pcf_progress"] == (1.0, 2.0)
     assert fn.bound == 1
     env.progress_of = chain_progress  # a new function drops the binding
     _, _, _, _, info = env.step(1)
-    np.testing.assert_array_equal(info["pcf_progress"], [2.0, 1.0])
-    _, _, _, _, info2 = env.step(0)
-    _, _, _, _, info3 = env.step(1)
-    assert info3["pcf_progress"] is not info["pcf_progress"]  # plain functions: fresh arrays
+    assert info["pcf_progress"] == (2.0, 1.0)
+    env.progress_of = lambda e: np.array([[float(e.unwrapped.pos)], [7]], dtype=np.int32)
+    _, _, _, _, info = env.step(0)
+    values = info["pcf_progress"]
+    assert values == (1.0, 7.0) and all(type(v) is float for v in values)
 
 
 def test_bonus_added_and_extrinsic_kept():

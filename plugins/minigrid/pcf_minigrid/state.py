@@ -10,11 +10,11 @@ bound to one env.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import weakref
 import zlib
 from collections.abc import Callable
-from operator import attrgetter
 from typing import Any
 
 import gymnasium as gym
@@ -174,9 +174,15 @@ def _signature_reader(things: list[Any]) -> Callable[[], tuple[Any, ...]]:
     args = ", ".join(f"o{i}" for i in range(len(things)))
     # only fixed attribute names and generated argument names go into the source
     source = f"def bind({args}):\n    return lambda: ({', '.join(parts)}{',' if parts else ''})\n"
+    return _compiled_binder(source)(*things)
+
+
+@functools.lru_cache(maxsize=256)
+def _compiled_binder(source: str) -> Callable[..., Callable[[], tuple[Any, ...]]]:
+    """The ``bind`` function of generated ``source`` (layouts of one kind share it)."""
     scope: dict[str, Any] = {}
     exec(compile(source, "<pcf_minigrid layout signature>", "exec"), scope)
-    return scope["bind"](*things)
+    return scope["bind"]
 
 
 _LAYOUTS: weakref.WeakKeyDictionary[Any, _Layout] = weakref.WeakKeyDictionary()
@@ -302,31 +308,22 @@ def snapshot(env: gym.Env) -> dict[str, Any]:
     }
 
 
-def _fp_agent_pos(base: Any) -> tuple[Any, Any]:
-    pos = base.agent_pos
-    return (pos[0], pos[1])  # equal raw positions give equal int positions in the snapshot
-
-
-def _fp_front_pos(base: Any) -> tuple[tuple[Any, Any], Any]:
-    pos = base.agent_pos
-    return ((pos[0], pos[1]), base.agent_dir)
-
-
-def _fp_carrying(base: Any) -> tuple[str, str] | None:
-    held = base.carrying
-    return None if held is None else (held.type, held.color)
-
-
-# The fingerprint of each non-layout field, read off the base env; every layout field's
-# fingerprint is the cached layout's token.
+# The fingerprint of each non-layout field, as an expression over the base env: compiled
+# into functions for fingerprint() and inlined into the code fingerprinter() generates.
+# Every layout field's fingerprint is the cached layout's token.
+_FIELD_SOURCES: dict[str, str] = {
+    # equal raw positions give equal int positions in the snapshot
+    "agent_pos": "(base.agent_pos[0], base.agent_pos[1])",
+    "agent_dir": "base.agent_dir",
+    "front_pos": "((base.agent_pos[0], base.agent_pos[1]), base.agent_dir)",
+    "carrying": "(None if base.carrying is None else (base.carrying.type, base.carrying.color))",
+    "step_count": "base.step_count",
+    "max_steps": "base.max_steps",
+    "mission": "base.mission",
+}
 _FIELD_FINGERPRINTS: dict[str, Callable[[Any], Any]] = {
-    "agent_pos": _fp_agent_pos,
-    "agent_dir": attrgetter("agent_dir"),
-    "front_pos": _fp_front_pos,
-    "carrying": _fp_carrying,
-    "step_count": attrgetter("step_count"),
-    "max_steps": attrgetter("max_steps"),
-    "mission": attrgetter("mission"),
+    name: eval(compile(f"lambda base: {src}", f"<fingerprint of {name}>", "eval"))
+    for name, src in _FIELD_SOURCES.items()
 }
 _LAYOUT_FIELDS = ("objects", "grid_size", "cells", "cell_states", "layout_key")
 
@@ -371,26 +368,28 @@ def fingerprinter(env: gym.Env, fields: tuple[str, ...]) -> Callable[[], tuple[A
     base = _base(env)
     if any(f not in _FIELD_FINGERPRINTS and f not in _LAYOUT_FIELDS for f in fields):
         return None
-    seen: list[_Layout | None] = [None]
+    seen = [_layout(base)]
 
-    def token(base: Any) -> int:
-        lay = seen[0]
-        if lay is None or not _unchanged(lay, base):
-            lay = seen[0] = _layout(base)
+    def refresh() -> int:
+        lay = seen[0] = _layout(base)
         return lay.token
 
-    # one compiled expression per field set: ``(g0(base), t, ...)`` with ``t`` the token
-    getters = {
-        f"g{i}": _FIELD_FINGERPRINTS[f] for i, f in enumerate(fields) if f not in _LAYOUT_FIELDS
-    }
-    items = ["t" if f in _LAYOUT_FIELDS else f"g{i}(base)" for i, f in enumerate(fields)]
-    body = "t = token(base)\n        " if "t" in items else ""
-    source = (
-        f"def bind({', '.join(['base', 'token', *getters])}):\n"
-        "    def fingerprints():\n"
-        f"        {body}return ({', '.join(items)}{',' if items else ''})\n"
-        "    return fingerprints\n"
-    )
+    # one generated function per field set, every read inlined; only fixed field
+    # expressions and generated names go into the source
+    items = ["t" if f in _LAYOUT_FIELDS else _FIELD_SOURCES[f] for f in fields]
+    lines = ["def bind(base, seen, refresh):", "    def fingerprints():"]
+    if "t" in items:  # one layout check per call, against the layout seen last
+        lines += [
+            "        lay = seen[0]",
+            "        grid = base.grid",
+            "        if (lay.grid is grid and grid.grid == lay.cells_list",
+            "                and lay.read_signature() == lay.signature):",
+            "            t = lay.token",
+            "        else:",
+            "            t = refresh()",
+        ]
+    lines.append(f"        return ({', '.join(items)}{',' if items else ''})")
+    lines.append("    return fingerprints")
     scope: dict[str, Any] = {}
-    exec(compile(source, "<pcf_minigrid fingerprinter>", "exec"), scope)
-    return scope["bind"](base, token, *getters.values())
+    exec(compile("\n".join(lines) + "\n", "<pcf_minigrid fingerprinter>", "exec"), scope)
+    return scope["bind"](base, seen, refresh)
