@@ -571,16 +571,18 @@ def main() -> None:
         help="reference replies of doorkey-8x8 to run through the sandbox (matched by note)",
     )
     parser.add_argument("--fetch-reply", default="staged-push-point")
-    parser.add_argument("--no-fetch", action="store_true")
+    parser.add_argument("--no-fetch", action="store_true", help="skip the FetchPush suite")
+    parser.add_argument("--no-minigrid", action="store_true", help="skip the DoorKey suite")
     args = parser.parse_args()
     torch.set_num_threads(1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", BonusCollapseWarning)  # random values collapse on purpose
         hot = hot_path_us()
     print(f"wrapper hot path: {hot:.1f} cpu-us per vectorized step of 16 envs (5 variables)")
-    suite = minigrid_suite(args.replies)
-    breakdown(suite)
-    run_suite(suite, args.rounds, args.steps, args.coef)
+    if not args.no_minigrid:
+        suite = minigrid_suite(args.replies)
+        breakdown(suite)
+        run_suite(suite, args.rounds, args.steps, args.coef)
     if not args.no_fetch:
         fetch = fetch_suite(args.fetch_reply)
         if fetch is not None:

@@ -275,6 +275,27 @@ class Domain:
         """
         return None
 
+    def snapshotter(
+        self, env: gym.Env, task: Task, fields: Sequence[str]
+    ) -> Callable[[], dict[str, Any]]:
+        """A function of no arguments building a snapshot of ``env`` with ``fields`` in it.
+
+        ``pcf run`` calls it with the fields a memoized program reads (the only
+        ones it can touch), so a domain whose fields cost different amounts can
+        skip the rest. The contract: each call returns a new dict holding at
+        least ``fields``, each value equal to ``self.snapshot(env, task)[f]`` at
+        that moment (it may hold more). The default returns the whole snapshot.
+
+        Args:
+            env: One environment, the same object on every call of the result.
+            task: The task being trained.
+            fields: The state fields the program reads.
+
+        Returns:
+            The bound function.
+        """
+        return lambda: self.snapshot(env, task)
+
     def fingerprinter(
         self, env: gym.Env, task: Task, fields: Sequence[str]
     ) -> Callable[[], tuple[Hashable, ...] | None] | None:

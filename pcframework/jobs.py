@@ -53,6 +53,7 @@ class ProgressOf:
         self.program = program
         helpers = domain.feature_library(task).functions
         self.memo = memo_for(program, helpers) if memoize else None
+        self._partial_ok = True  # off for good once a partial state failed (see bind)
 
     def __call__(self, env: Any) -> tuple[float, ...]:
         """Run the program on the state of ``env``."""
@@ -64,23 +65,64 @@ class ProgressOf:
     def bind(self, env: Any) -> Callable[[], tuple[float, ...]]:
         """The progress of ``env``'s current state, as a function of no arguments.
 
-        Same results as ``self(env)``; cheaper per call, because the domain's
-        :meth:`~pcframework.domain.Domain.fingerprinter` for the program's read
-        fields is bound to ``env`` once. :class:`ProgressInfoWrapper` binds each
-        env on its first reset.
+        Same results as ``self(env)``; cheaper per call. Bound to ``env`` once
+        (:class:`ProgressInfoWrapper` binds each env on its first reset): the
+        domain's :meth:`~pcframework.domain.Domain.fingerprinter` for the
+        program's read fields, and its
+        :meth:`~pcframework.domain.Domain.snapshotter`, which may build only
+        those fields. Should a program fail on such a partial state and work on
+        the whole one (a helper reads a field it does not declare), the call is
+        answered from the whole state, :class:`~pcframework.program.memo.MemoMismatchWarning`
+        says so once, and the memo and partial states are off from then on.
         """
         memo, domain, task, program = self.memo, self.domain, self.task, self.program
 
-        def build() -> Any:
+        def full() -> Any:
             return domain.snapshot(env, task)
 
         if memo is None or not memo.enabled:  # off stays off
-            return lambda: program(build())
+            return lambda: program(full())
+        part = domain.snapshotter(env, task, memo.reads)
+
+        def build() -> Any:
+            return part() if self._partial_ok else full()
+
         key_of = domain.fingerprinter(env, task, memo.reads)
         if key_of is None:
             call_key = memo.call_key
-            return lambda: call_key(None, build)
-        return memo.bind(key_of, build)
+            memoized: Callable[[], tuple[float, ...]] = lambda: call_key(None, build)  # noqa: E731
+        else:
+            memoized = memo.bind(key_of, build)
+
+        def progress() -> tuple[float, ...]:
+            try:
+                return memoized()
+            except Exception:
+                if not self._partial_ok:
+                    raise
+                out = program(full())  # a program that fails on the whole state raises here
+                self._undeclared_read()
+                return out
+
+        return progress
+
+    def _undeclared_read(self) -> None:
+        import warnings
+
+        from pcframework.program.memo import MemoMismatchWarning
+
+        self._partial_ok = False
+        if self.memo is not None and self.memo.enabled:
+            self.memo.enabled = False
+            self.memo.reason = "the program failed on the fields it was found to read"
+        warnings.warn(
+            "the progress program failed on a state holding only the fields it was found to "
+            f"read ({list(self.memo.reads or ()) if self.memo else []}) and worked on the whole "
+            "state: a helper reads a field it does not declare with @reads. Memoization and "
+            "partial states are off for this program",
+            MemoMismatchWarning,
+            stacklevel=3,
+        )
 
     def stats(self) -> dict[str, Any] | None:
         """The memo's statistics, or ``None`` when memoization is off by configuration."""

@@ -384,6 +384,7 @@ def _run_episodes(
     names = [f.name for f in fields] if fields is not None else None
     states: list[dict[str, Any]] = []
     prints = _FingerprintCheck(domain, task, env, found)
+    partial = _SnapshotterCheck(domain, task, env, found)
     for episode in range(episodes):
         obs, _info = env.reset(seed=seed + episode)
         env.action_space.seed(seed + episode)
@@ -393,6 +394,7 @@ def _run_episodes(
             return states
         states.append(state)
         prints.check(state)
+        partial.check(state)
         for _ in range(rollout_steps):
             before = copy.deepcopy(state)
             obs, _reward, terminated, truncated, info = env.step(env.action_space.sample())
@@ -412,6 +414,7 @@ def _run_episodes(
                 return states
             states.append(state)
             prints.check(state)
+            partial.check(state)
             if terminated or truncated:
                 break
     return states
@@ -483,6 +486,47 @@ class _FingerprintCheck:
                 "tuple(domain.fingerprint(env, task)[f] for f in fields); it must return "
                 "exactly those values"
             )
+
+    def _fail(self, message: str) -> None:
+        self.found.add(message)
+        self.on = False
+
+
+class _SnapshotterCheck:
+    """Checks Domain.snapshotter: each field alone, and all at once, as snapshot() gives it."""
+
+    def __init__(self, domain: Domain, task: Task, env: Any, found: _TaskProblems) -> None:
+        self.domain, self.task, self.env, self.found = domain, task, env, found
+        self.on = type(domain).snapshotter is not Domain.snapshotter
+        self.bound: dict[tuple[str, ...], Any] | None = None
+
+    def check(self, state: dict[str, Any]) -> None:
+        if not self.on:
+            return
+        if self.bound is None:
+            sets = [(name,) for name in state] + [tuple(state)]
+            try:
+                self.bound = {f: self.domain.snapshotter(self.env, self.task, f) for f in sets}
+            except Exception as exc:
+                self._fail(f"domain.snapshotter(env, task, fields) failed: {_err(exc)}")
+                return
+        for fields, fn in self.bound.items():
+            try:
+                got = fn()
+            except Exception as exc:
+                self._fail(f"the function from domain.snapshotter failed: {_err(exc)}")
+                return
+            if type(got) is not dict:
+                self._fail("domain.snapshotter's function must return a new dict")
+                return
+            for name in fields:
+                if name not in got or not _same(got[name], state[name]):
+                    self._fail(
+                        f"domain.snapshotter(env, task, {list(fields)})() gives field {name!r} "
+                        "unlike domain.snapshot; it must hold every asked field, equal to the "
+                        "snapshot's"
+                    )
+                    return
 
     def _fail(self, message: str) -> None:
         self.found.add(message)

@@ -324,3 +324,48 @@ def test_bound_memo_counts_and_checks_like_call_key():
     assert b.stats()["verified"] == 48  # every 4th of the 195 hits
     b.enabled = False
     assert bound() == (now["x"] * 2.0,) and b.stats()["hits"] == a.stats()["hits"]
+
+
+def test_a_program_failing_on_a_partial_state_is_answered_from_the_whole_one():
+    """An undeclared read under a partial snapshot: right answer, one warning, memo off."""
+    from pcframework.domain import Domain, FeatureLibrary
+    from pcframework.jobs import ProgressOf
+
+    @reads("x")
+    def lying(state):
+        """Declares x, also reads t."""
+        return float(state["x"]) + float(state["t"])
+
+    class Env:
+        def __init__(self) -> None:
+            self.unwrapped = self
+            self.x, self.t = 1, 10
+
+    class Partial(Domain):
+        name = "partial-toy"
+
+        def snapshot(self, env, task):
+            return {"x": env.x, "t": env.t}
+
+        def snapshotter(self, env, task, fields):
+            return lambda: {f: self.snapshot(env, task)[f] for f in fields}
+
+        def feature_library(self, task):
+            return FeatureLibrary([lying])
+
+    class Compiled:
+        source = "def progress(state):\n    return (lying(state),)\n"
+        entry = "progress"
+
+        def __call__(self, state):
+            return (lying(state),)
+
+    env = Env()
+    of = ProgressOf(Partial(), None, Compiled())
+    assert of.memo.reads == ("x",)
+    progress = of.bind(env)
+    with pytest.warns(MemoMismatchWarning, match="a helper reads a field it does not declare"):
+        assert progress() == (11.0,)
+    env.t = 20
+    assert progress() == (21.0,)  # whole states and no memo from now on
+    assert not of.stats()["enabled"]

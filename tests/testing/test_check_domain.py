@@ -375,3 +375,24 @@ def test_unhashable_or_incomplete_fingerprints_are_reported() -> None:
     assert "the fingerprint of field 'history' is not hashable" in text
     text = " ".join(messages(check_domain(Incomplete(), tasks=["walk"], **DOUBLES)))
     assert "domain.fingerprint keys ['history', 'x'] differ from the snapshot's" in text
+
+
+def test_a_snapshotter_that_leaves_out_or_changes_a_field_is_reported() -> None:
+    class Partial(ToyDomain):
+        def snapshotter(self, env: gym.Env, task: Task, fields: Any) -> Any:
+            return lambda: {f: self.snapshot(env, task)[f] for f in fields}
+
+    class Drops(ToyDomain):
+        def snapshotter(self, env: gym.Env, task: Task, fields: Any) -> Any:
+            return lambda: {f: self.snapshot(env, task)[f] for f in fields if f != "t"}
+
+    class Stale(ToyDomain):
+        def snapshotter(self, env: gym.Env, task: Task, fields: Any) -> Any:
+            first = self.snapshot(env, task)
+            return lambda: dict(first)
+
+    report = check_domain(Partial(), tasks=["walk"], **DOUBLES)
+    assert report.ok, report.format()
+    text = " ".join(messages(check_domain(Drops(), tasks=["walk"], **DOUBLES)))
+    assert "domain.snapshotter(env, task, ['t'])() gives field 't' unlike domain.snapshot" in text
+    assert not check_domain(Stale(), tasks=["walk"], **DOUBLES).ok

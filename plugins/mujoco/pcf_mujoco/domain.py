@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import io
 import warnings
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -94,6 +95,14 @@ class MujocoDomain(Domain):
         unwrapped = env.unwrapped
         reader = reader_for(unwrapped, family_of(task.env_id), task.env_id)
         return reader.read(unwrapped)
+
+    def snapshotter(
+        self, env: gym.Env, task: Task, fields: Sequence[str]
+    ) -> Callable[[], dict[str, Any]]:
+        """Fresh snapshots of ``env`` with only ``fields`` read (Fetch; hands read all)."""
+        unwrapped = env.unwrapped
+        read = reader_for(unwrapped, family_of(task.env_id), task.env_id).fields_reader(fields)
+        return lambda: read(unwrapped)
 
     def feature_library(self, task: Task) -> FeatureLibrary:
         """Return the helpers of ``task``'s family."""

@@ -235,31 +235,77 @@ class StateReader:
         if self.family.has_object:
             self._obj_site = self._site(model, "object0")
             self._obj_body = self._body(model, "object0")
+        self._fetch_groups = self._fetch_group_list()
         self.read = self._read_fetch
 
     def _read_fetch(self, env: Any) -> dict[str, Any]:
-        model, data = env.model, env.data
-        state: dict[str, Any] = {
-            "gripper_pos": _vec(data.site_xpos[self._grip]),
-            "gripper_vel": self._site_velocity(model, data, self._grip),
-            "gripper_opening": float(data.qpos[self._fingers[0]] + data.qpos[self._fingers[1]]),
-        }
-        if self.family.has_object:
-            vel, angvel = self._velocity(model, data, self._obj_body)
-            state.update(
-                {
-                    "object_pos": _vec(data.site_xpos[self._obj_site]),
-                    "object_quat": _vec(data.xquat[self._obj_body]),
-                    "object_vel": vel,
-                    "object_angvel": angvel,
-                    "object_rest_z": float(env.height_offset),
-                }
-            )
-        state["goal_pos"] = _vec(env.goal)
-        state["table_height"] = self._table
-        if self.family.has_object:
-            state["contacts"] = self.contacts(data)
+        state: dict[str, Any] = {}
+        for _, read in self._fetch_groups:
+            state.update(read(env))
         return state
+
+    def _fetch_group_list(self) -> list[tuple[tuple[str, ...], Callable[[Any], dict[str, Any]]]]:
+        """The Fetch fields in snapshot order, in groups read together (one Jacobian, ...)."""
+        grip, fingers = self._grip, self._fingers
+        groups: list[tuple[tuple[str, ...], Callable[[Any], dict[str, Any]]]] = [
+            (("gripper_pos",), lambda env: {"gripper_pos": _vec(env.data.site_xpos[grip])}),
+            (
+                ("gripper_vel",),
+                lambda env: {"gripper_vel": self._site_velocity(env.model, env.data, grip)},
+            ),
+            (
+                ("gripper_opening",),
+                lambda env: {
+                    "gripper_opening": float(env.data.qpos[fingers[0]] + env.data.qpos[fingers[1]])
+                },
+            ),
+        ]
+        if self.family.has_object:
+            site, body = self._obj_site, self._obj_body
+
+            def velocity(env: Any) -> dict[str, Any]:
+                vel, angvel = self._velocity(env.model, env.data, body)
+                return {"object_vel": vel, "object_angvel": angvel}
+
+            groups += [
+                (("object_pos",), lambda env: {"object_pos": _vec(env.data.site_xpos[site])}),
+                (("object_quat",), lambda env: {"object_quat": _vec(env.data.xquat[body])}),
+                (("object_vel", "object_angvel"), velocity),
+                (("object_rest_z",), lambda env: {"object_rest_z": float(env.height_offset)}),
+            ]
+        table = self._table
+        groups += [
+            (("goal_pos",), lambda env: {"goal_pos": _vec(env.goal)}),
+            (("table_height",), lambda env: {"table_height": table}),
+        ]
+        if self.family.has_object:
+            groups.append((("contacts",), lambda env: {"contacts": self.contacts(env.data)}))
+        return groups
+
+    def fields_reader(self, fields: Any) -> Callable[[Any], dict[str, Any]]:
+        """A function of the env building a fresh dict with (at least) ``fields``.
+
+        Each value equals what :meth:`read` gives for that field; only the
+        groups holding ``fields`` are read (Fetch; the hands read everything).
+
+        Args:
+            fields: Snapshot field names.
+        """
+        groups = getattr(self, "_fetch_groups", None)
+        wanted = set(fields)
+        if groups is None or not wanted <= {f for names, _ in groups for f in names}:
+            return self.read
+        reads = [read for names, read in groups if wanted.intersection(names)]
+        if len(reads) == 1:
+            return reads[0]
+
+        def read_some(env: Any) -> dict[str, Any]:
+            state: dict[str, Any] = {}
+            for read in reads:
+                state.update(read(env))
+            return state
+
+        return read_some
 
     # -- Shadow hand -------------------------------------------------------
     def _init_hand(self, env: Any) -> None:

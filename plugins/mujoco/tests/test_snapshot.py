@@ -196,3 +196,27 @@ def test_adroit_pen_axis_matches_the_env_orientation(domain, tasks, make_env) ->
     np.testing.assert_allclose(s["object_axis"], obj, atol=1e-6)
     np.testing.assert_allclose(s["goal_axis"], tar, atol=1e-6)
     assert s["table_height"] == pytest.approx(0.0)
+
+
+@pytest.mark.parametrize("task_id", ["fetch-reach", "fetch-push", "adroit-door", "hand-egg"])
+def test_partial_snapshots_equal_the_whole_one(task_id, domain, tasks, make_env) -> None:
+    """Domain.snapshotter: each field set gives the snapshot's values; Fetch reads only those."""
+    task = tasks[task_id]
+    env = make_env(task_id)
+    env.reset(seed=4)
+    env.action_space.seed(4)
+    names = sorted(domain.snapshot(env, task))
+    sets = [(f,) for f in names] + [("gripper_pos", "object_pos", "goal_pos"), tuple(names)]
+    sets = [fs for fs in sets if set(fs) <= set(names)]
+    bound = {fs: domain.snapshotter(env, task, fs) for fs in sets}
+    for _ in range(12):
+        env.step(env.action_space.sample())
+        whole = domain.snapshot(env, task)
+        for fs, fn in bound.items():
+            part = fn()
+            for f in fs:
+                np.testing.assert_array_equal(np.asarray(part[f]), np.asarray(whole[f]), f)
+    if task_id.startswith("fetch"):
+        assert set(bound[("gripper_pos",)]()) == {"gripper_pos"}
+        if "object_vel" in names:  # one Jacobian gives both velocities
+            assert set(bound[("object_vel",)]()) == {"object_vel", "object_angvel"}
