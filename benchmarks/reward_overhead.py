@@ -18,7 +18,8 @@ Printed per configuration:
 
 - env steps per CPU second and per wall second, and the cost: one minus the median over
   rounds of the configuration's rate divided by plain PPO's rate in the same round (so
-  drifts of the machine's speed between rounds cancel); these rounds run untimed;
+  drifts of the machine's speed between rounds cancel), with the interquartile range of
+  the per-round costs; these rounds run untimed;
 - the in-run share: the time spent inside the progress calls and the reward wrapper's
   own code as a fraction of the training's wall time, timed from inside in extra
   rounds after those (it includes the timers' own cost, well under a microsecond per
@@ -463,12 +464,14 @@ def run_suite(
             + ("every configuration" if not odd else f"NOT for {', '.join(odd)}")
         )
     print(
-        f"{'config':<34} {'cpu steps/s':>11} {'ratio':>6} {'cost':>6}"
+        f"{'config':<34} {'cpu steps/s':>11} {'ratio':>6} {'cost':>6} {'cost IQR':>13}"
         f" {'wall steps/s':>12} {'ratio':>6} {'in-run share':>12} {'us/step':>8}"
     )
     for config in configs:
         # ratio of each round's rate to plain's rate in the same round, median over rounds
-        r_cpu = statistics.median(a / b for a, b in zip(cpu[config], cpu["plain"], strict=True))
+        per_round = [a / b for a, b in zip(cpu[config], cpu["plain"], strict=True)]
+        r_cpu = statistics.median(per_round)
+        q1, _, q3 = statistics.quantiles(per_round, n=4) if len(per_round) > 1 else [r_cpu] * 3
         r_wall = statistics.median(a / b for a, b in zip(wall[config], wall["plain"], strict=True))
         stats = getattr(fns[config], "stats", lambda: None)()
         memo = ""
@@ -479,6 +482,7 @@ def run_suite(
         per_step = own / (timed_rounds * steps) * 1e6
         print(
             f"{config:<34} {statistics.median(cpu[config]):>11.0f} {r_cpu:>6.3f} {1 - r_cpu:>6.1%}"
+            f" {f'{1 - q3:.1%}..{1 - q1:.1%}':>13}"
             f" {statistics.median(wall[config]):>12.0f} {r_wall:>6.3f}"
             f" {share:>12.1%} {per_step:>8.1f}{memo}"
         )

@@ -132,7 +132,8 @@ class ProgressNormalizer:
             Normalized progress in ``[0, 1]``, shape ``(n_envs, k)``.
         """
         y = self._as_values(values, self.n_envs)
-        y = y * self.sign if self._flip else y.copy()
+        if self._flip:
+            y = y * self.sign
         if self.training:
             np.maximum(self.extreme, np.maximum.reduce(y, axis=0), out=self.extreme)
         return self._normalize(y, None)
@@ -144,7 +145,7 @@ class ProgressNormalizer:
         # an empty range (den <= 0) gives 0: there y <= first, except beyond a fixed target
         # or a frozen extreme, where the state is past the far end and gives 1
         np.maximum(den, _TINY, out=den)
-        u = y - first
+        u = y - first  # a new array: the caller's values are never written
         np.divide(u, den, out=u)
         np.minimum(u, 1.0, out=u)
         return np.maximum(u, 0.0, out=u)
