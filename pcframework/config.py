@@ -67,7 +67,8 @@ class ProgramConfig(_Model):
         probe_steps: Steps per probe rollout.
         tick_budget: Sandbox tick budget per program call.
         memoize: Reuse a program's result when the state fields it reads are
-            unchanged (exact; see ``docs/strategies.md``, "What the reward stage costs").
+            unchanged, and build only those fields when it runs (exact; see
+            ``docs/strategies.md``, "What the reward stage costs").
     """
 
     samples: int = Field(default=4, ge=1, le=64)
