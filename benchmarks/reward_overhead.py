@@ -232,35 +232,22 @@ class Clock:
             self.venv.venv.__dict__.pop("step_wait", None)
 
     def _timed_values(self, env: ProgressInfoWrapper) -> Callable[[], Any]:
-        values = type(env)._values.__get__(env)
-        counter = time.perf_counter
-
-        def timed() -> Any:
-            t0 = counter()
-            out = values()
-            self.progress += counter() - t0
-            return out
-
-        return timed
+        return self._timed(type(env)._values.__get__(env), "progress", 1.0)
 
     def _timed_inner(self, step_wait: Callable[[], Any]) -> Callable[[], Any]:
-        counter = time.perf_counter
-
-        def timed() -> Any:  # the envs' time is not the wrapper's: subtract it
-            t0 = counter()
-            out = step_wait()
-            self.wrapper -= counter() - t0
-            return out
-
-        return timed
+        return self._timed(step_wait, "wrapper", -1.0)  # the envs' time is not the wrapper's
 
     def _timed_outer(self, step_wait: Callable[[], Any]) -> Callable[[], Any]:
+        return self._timed(step_wait, "wrapper", 1.0)
+
+    def _timed(self, fn: Callable[[], Any], total: str, sign: float) -> Callable[[], Any]:
+        """``fn`` adding ``sign`` times its duration to the attribute ``total``."""
         counter = time.perf_counter
 
         def timed() -> Any:
             t0 = counter()
-            out = step_wait()
-            self.wrapper += counter() - t0
+            out = fn()
+            setattr(self, total, getattr(self, total) + sign * (counter() - t0))
             return out
 
         return timed

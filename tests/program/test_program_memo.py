@@ -263,14 +263,29 @@ def test_call_key_with_and_without_a_key_agrees_with_call():
     assert len(calls) == 2
 
 
+class _Env:
+    """A stand-in env: its attributes are the state."""
+
+    def __init__(self, **values) -> None:
+        self.unwrapped = self
+        self.__dict__.update(values)
+
+
+class _Compiled:
+    """A stand-in compiled program: source for the read analysis, a plain function to run."""
+
+    entry = "progress"
+
+    def __init__(self, source, fn) -> None:
+        self.source, self.fn = source, fn
+
+    def __call__(self, state):
+        return self.fn(state)
+
+
 def test_default_fingerprinter_follows_fingerprint_and_bind_matches_call():
     from pcframework.domain import Domain
     from pcframework.jobs import ProgressOf
-
-    class Env:
-        def __init__(self) -> None:
-            self.unwrapped = self
-            self.x, self.y = 0, 0
 
     class Plain(Domain):
         name = "plain-fp"
@@ -282,25 +297,18 @@ def test_default_fingerprinter_follows_fingerprint_and_bind_matches_call():
         def fingerprint(self, env, task):
             return {"x": ("x", env.x), "y": ("y", env.y)}
 
-    env = Env()
+    env = _Env(x=0, y=0)
     assert Plain().fingerprinter(env, None, ("x",)) is None
     bound = Printed().fingerprinter(env, None, ("y", "x"))
     env.x, env.y = 4, 5
     assert bound() == (("y", 5), ("x", 4))
     assert Printed().fingerprinter(env, None, ("x", "nope"))() is None  # the program reports it
 
-    def prog(state):
-        return (float(state["x"]), 0.0)
-
-    class Compiled:
-        source = "def progress(state):\n    return (float(state['x']), 0.0)\n"
-        entry = "progress"
-
-        def __call__(self, state):
-            return prog(state)
+    source = "def progress(state):\n    return (float(state['x']), 0.0)\n"
+    compiled = _Compiled(source, lambda state: (float(state["x"]), 0.0))
 
     for dom in (Plain(), Printed()):
-        of = ProgressOf(dom, None, Compiled())
+        of = ProgressOf(dom, None, compiled)
         assert of.memo is not None and of.memo.reads == ("x",)
         progress = of.bind(env)
         for x in [1, 1, 2, 1, 3, 3]:
@@ -336,11 +344,6 @@ def test_a_program_failing_on_a_partial_state_is_answered_from_the_whole_one():
         """Declares x, also reads t."""
         return float(state["x"]) + float(state["t"])
 
-    class Env:
-        def __init__(self) -> None:
-            self.unwrapped = self
-            self.x, self.t = 1, 10
-
     class Partial(Domain):
         name = "partial-toy"
 
@@ -353,15 +356,10 @@ def test_a_program_failing_on_a_partial_state_is_answered_from_the_whole_one():
         def feature_library(self, task):
             return FeatureLibrary([lying])
 
-    class Compiled:
-        source = "def progress(state):\n    return (lying(state),)\n"
-        entry = "progress"
-
-        def __call__(self, state):
-            return (lying(state),)
-
-    env = Env()
-    of = ProgressOf(Partial(), None, Compiled())
+    env = _Env(x=1, t=10)
+    source = "def progress(state):\n    return (lying(state),)\n"
+    compiled = _Compiled(source, lambda state: (lying(state),))
+    of = ProgressOf(Partial(), None, compiled)
     assert of.memo.reads == ("x",)
     progress = of.bind(env)
     with pytest.warns(MemoMismatchWarning, match="a helper reads a field it does not declare"):

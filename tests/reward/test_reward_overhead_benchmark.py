@@ -21,16 +21,19 @@ def bench():
     return module
 
 
-def test_tiny_suite_reports_costs_shares_and_memo_hits(bench, capsys):
+@pytest.mark.parametrize("coef", [0.0, 0.01])
+def test_tiny_suite_reports_costs_shares_and_memo_hits(bench, capsys, coef):
     suite = bench.minigrid_suite(["minimal"])
     suite.n_envs = 2
     suite.ppo_kwargs = {"n_steps": 32, "batch_size": 32, "n_epochs": 1}
-    bench.run_suite(suite, rounds=2, steps=64, coef=0.01)
+    bench.run_suite(suite, rounds=2, steps=64, coef=coef)
     out = capsys.readouterr().out
-    assert "in-run share" in out and "us/step" in out
+    assert "in-run share" in out and "us/step" in out and "cost IQR" in out
     for config in ("plain", "wrapper+free", "wrapper+sandbox:minimal", "wrapper+memo:minimal"):
         assert config in out
     assert "memo hit rate" in out
+    same = "same trajectory as plain (bitwise-equal policy weights after training): every"
+    assert (same in out) == (coef == 0)  # a zero bonus leaves every training as plain PPO's
 
 
 def test_timed_wrappers_give_the_same_rewards_as_the_plain_ones(bench):
@@ -60,12 +63,3 @@ def test_timed_wrappers_give_the_same_rewards_as_the_plain_ones(bench):
     assert clock.progress > 0 and clock.wrapper > 0
     assert (clock.progress, clock.wrapper) == seen  # stopped: the library wrappers again
     assert "_values" not in clock.envs[0].__dict__ and "step_wait" not in timed.__dict__
-
-
-def test_zero_coef_runs_follow_plain_ppo_exactly(bench, capsys):
-    suite = bench.minigrid_suite(["minimal"])
-    suite.n_envs = 2
-    suite.ppo_kwargs = {"n_steps": 32, "batch_size": 32, "n_epochs": 1}
-    bench.run_suite(suite, rounds=2, steps=64, coef=0.0)
-    out = capsys.readouterr().out
-    assert "same trajectory as plain (bitwise-equal policy weights after training): every" in out

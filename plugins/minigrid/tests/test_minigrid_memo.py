@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 from collections import defaultdict
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -158,15 +159,20 @@ def test_every_helper_declares_what_it_reads():
         assert seen, f"{name} was not exercised"
 
 
+@pytest.mark.parametrize("bound", [False, True], ids=["call", "bind"])
 @pytest.mark.parametrize("task_id", ["doorkey-8x8", "keycorridor-s3r3", "multiroom-n4-s5"])
-def test_memoized_replies_give_exactly_the_direct_results(task_id):
+def test_memoized_replies_give_exactly_the_direct_results(task_id, bound):
+    """ProgressOf(env), and ProgressOf.bind (what ProgressInfoWrapper calls), every step."""
     task = _task(task_id)
     for reply in domain.reference_replies(task):
         program = pcf.compile_program(reply.text, task)
         memoized = ProgressOf(domain, task, program, memoize=True)
         memoized.memo.verify_every = 0  # compare every call here instead
-        for env in _rollout(task_id, 300, seed=1):
-            assert memoized(env) == program(domain.snapshot(env, task)), reply.note
+        rollout = _rollout(task_id, 300, seed=1)
+        env = next(rollout)
+        progress = memoized.bind(env) if bound else partial(memoized, env)
+        for env_now in [env, *rollout]:
+            assert progress() == program(domain.snapshot(env_now, task)), reply.note
         stats = memoized.stats()
         assert stats["enabled"], (reply.note, stats["off_reason"])
         assert stats["hit_rate"] > 0.5, (reply.note, stats)
@@ -208,22 +214,6 @@ def test_fingerprinter_refuses_a_field_the_state_lacks():
     task = _task("doorkey-8x8")
     env = next(iter(_rollout("doorkey-8x8", 0)))
     assert domain.fingerprinter(env, task, ("carrying", "no_such_field")) is None
-
-
-@pytest.mark.parametrize("task_id", ["doorkey-8x8", "keycorridor-s3r3", "multiroom-n4-s5"])
-def test_bound_memoized_replies_give_exactly_the_direct_results(task_id):
-    """ProgressOf.bind (what ProgressInfoWrapper calls) is exact on every step."""
-    task = _task(task_id)
-    for reply in domain.reference_replies(task):
-        program = pcf.compile_program(reply.text, task)
-        memoized = ProgressOf(domain, task, program, memoize=True)
-        memoized.memo.verify_every = 0
-        rollout = _rollout(task_id, 300, seed=3)
-        env = next(rollout)
-        progress = memoized.bind(env)
-        for env_now in [env, *rollout]:
-            assert progress() == program(domain.snapshot(env_now, task)), reply.note
-        assert memoized.stats()["hit_rate"] > 0.5, reply.note
 
 
 def test_in_place_changes_of_objects_give_a_new_layout_token():
