@@ -97,24 +97,26 @@ class SuccessTracker(BaseCallback):
         self._t0 = time.perf_counter()
         self._last_progress = 0.0
         self.extrinsic_returns: deque[float] = deque(maxlen=window)
-        self._ep_extrinsic: np.ndarray | None = None
+        self._ep_extrinsic: list[float] | None = None
 
     def _on_step(self) -> bool:
         infos = self.locals.get("infos", [])
         dones = self.locals.get("dones", np.zeros(len(infos), dtype=bool))
         rewards = self.locals.get("rewards")
         if self._ep_extrinsic is None:
-            self._ep_extrinsic = np.zeros(len(infos))
-        for i, info in enumerate(infos):
+            self._ep_extrinsic = [0.0] * len(infos)
+        totals = self._ep_extrinsic
+        plain = rewards.tolist() if isinstance(rewards, np.ndarray) else rewards
+        for i, (info, done) in enumerate(zip(infos, np.asarray(dones).tolist(), strict=True)):
             ext = info.get("pcf_extrinsic_reward")
-            if ext is None and rewards is not None:
-                ext = rewards[i]
-            self._ep_extrinsic[i] += float(ext) if ext is not None else 0.0
-            if dones[i]:
+            if ext is None and plain is not None:
+                ext = plain[i]
+            totals[i] += float(ext) if ext is not None else 0.0
+            if done:
                 ok = episode_success(info, self.success_key)
                 self.window.append(1.0 if ok else 0.0)
-                self.extrinsic_returns.append(float(self._ep_extrinsic[i]))
-                self._ep_extrinsic[i] = 0.0
+                self.extrinsic_returns.append(totals[i])
+                totals[i] = 0.0
                 self.episodes += 1
                 self.successes += int(ok)
         now = time.perf_counter()
