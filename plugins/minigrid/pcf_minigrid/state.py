@@ -186,20 +186,42 @@ def _compiled_binder(source: str) -> Callable[..., Callable[[], tuple[Any, ...]]
 
 
 _LAYOUTS: weakref.WeakKeyDictionary[Any, _Layout] = weakref.WeakKeyDictionary()
+# Per env: its current grid and the layouts built for it, by the tuple of cell objects.
+_SEEN: weakref.WeakKeyDictionary[Any, tuple[Any, dict[tuple[Any, ...], list[_Layout]]]] = (
+    weakref.WeakKeyDictionary()
+)
+_SEEN_LIMIT = 256  # layouts kept per grid
 
 
 def _layout(base: Any) -> _Layout:
-    """The cached layout of ``base`` if its grid is unchanged, else a new one.
+    """The cached layout of ``base`` if its grid is unchanged, else an earlier or a new one.
 
     Unchanged means: the same grid object, the same object in every cell (by
     identity) and the same type, color, door state and box content of every
-    non-wall object.
+    non-wall object. A layout this grid had before, by the same test, is
+    reused with its token; otherwise a new one is built.
     """
     lay = _LAYOUTS.get(base)
     if lay is not None and _unchanged(lay, base):
         return lay
     grid = base.grid
+    cells = tuple(grid.grid)
+    seen = _SEEN.get(base)
+    if seen is None or seen[0] is not grid:  # a new grid (a reset): forget the old layouts
+        seen = _SEEN[base] = (grid, {})
+    # A layout seen before in this grid comes back (a door closed again, a key put back):
+    # the same cell objects and the same signature give the same layout and the same token,
+    # so memoized results for it hit again.
+    variants = seen[1].setdefault(cells, [])
+    for old in variants:
+        if old.read_signature() == old.signature:
+            _LAYOUTS[base] = old
+            return old
     lay = _build_layout(grid, grid.grid)
+    if sum(len(v) for v in seen[1].values()) >= _SEEN_LIMIT:
+        seen[1].clear()
+        seen[1][cells] = variants = []
+    variants.append(lay)
     _LAYOUTS[base] = lay
     return lay
 

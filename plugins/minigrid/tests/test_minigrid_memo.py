@@ -243,3 +243,30 @@ def test_in_place_changes_of_objects_give_a_new_layout_token():
     objects = domain.snapshot(env, task)["objects"]
     box = next(o for o in objects if o["type"] == "box")
     assert box["contains"] == {"type": "ball", "color": "purple"}
+
+
+def test_a_layout_seen_before_comes_back_with_its_token():
+    """Closing a door again, or putting a key back, gives the earlier token (memo hits)."""
+    task = _task("doorkey-8x8")
+    env = next(iter(_rollout("doorkey-8x8", 0)))
+    base = env.unwrapped
+    tokens = domain.fingerprinter(env, task, ("objects",))
+    door = next(o for o in base.grid.grid if o is not None and o.type == "door")
+    closed = tokens()
+    door.is_locked, door.is_open = False, True
+    opened = tokens()
+    door.is_open = False
+    assert tokens() != closed  # unlocked and closed is a third layout
+    door.is_locked = True
+    assert tokens() == closed
+    door.is_locked, door.is_open = False, True
+    assert tokens() == opened
+    key_at = next(i for i, o in enumerate(base.grid.grid) if o is not None and o.type == "key")
+    key = base.grid.grid[key_at]
+    base.grid.grid[key_at] = None
+    without = tokens()
+    base.grid.grid[key_at] = key
+    assert tokens() == opened and without != opened
+    env.reset(seed=5)  # a new grid: nothing carries over
+    assert tokens() not in (closed, opened, without)
+    assert domain.snapshot(env, task)["objects"] == state.snapshot(env)["objects"]
