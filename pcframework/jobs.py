@@ -88,11 +88,13 @@ class ProgressOf:
             return part() if self._partial_ok else full()
 
         key_of = domain.fingerprinter(env, task, memo.reads)
-        if key_of is None:
-            call_key = memo.call_key
-            memoized: Callable[[], tuple[float, ...]] = lambda: call_key(None, build)  # noqa: E731
-        else:
-            memoized = memo.bind(key_of, build)
+        if key_of is None:  # the memo fingerprints the snapshot's values itself
+
+            def no_fingerprints() -> None:
+                return None
+
+            key_of = no_fingerprints
+        memoized = memo.bind(key_of, build)
 
         def progress() -> tuple[float, ...]:
             try:
