@@ -216,14 +216,19 @@ def test_fingerprinter_refuses_a_field_the_state_lacks():
     assert domain.fingerprinter(env, task, ("carrying", "no_such_field")) is None
 
 
+def _layout_tokens():
+    """A reset DoorKey env and a bound fingerprinter of its ``objects`` field (the token)."""
+    task = _task("doorkey-8x8")
+    env = next(iter(_rollout("doorkey-8x8", 0)))
+    return task, env, domain.fingerprinter(env, task, ("objects",))
+
+
 def test_in_place_changes_of_objects_give_a_new_layout_token():
     """Door state, box content and even a color changed in place are seen by the check."""
     from minigrid.core.world_object import Ball, Box
 
-    task = _task("doorkey-8x8")
-    env = next(iter(_rollout("doorkey-8x8", 0)))
+    task, env, tokens = _layout_tokens()
     base = env.unwrapped
-    tokens = domain.fingerprinter(env, task, ("objects",))
     door = next(o for o in base.grid.grid if o is not None and o.type == "door")
     seen = [tokens()]
     door.is_locked = False
@@ -247,10 +252,8 @@ def test_in_place_changes_of_objects_give_a_new_layout_token():
 
 def test_a_layout_seen_before_comes_back_with_its_token():
     """Closing a door again, or putting a key back, gives the earlier token (memo hits)."""
-    task = _task("doorkey-8x8")
-    env = next(iter(_rollout("doorkey-8x8", 0)))
+    task, env, tokens = _layout_tokens()
     base = env.unwrapped
-    tokens = domain.fingerprinter(env, task, ("objects",))
     door = next(o for o in base.grid.grid if o is not None and o.type == "door")
     closed = tokens()
     door.is_locked, door.is_open = False, True
