@@ -217,11 +217,12 @@ class Clock:
     def start(self) -> None:
         """Time every progress call and the vectorized wrapper's own code."""
         for env in self.envs:
-            env._values = self._timed_values(env)  # type: ignore[method-assign]
+            env._values = self._timed(type(env)._values.__get__(env), "progress", 1.0)  # type: ignore[method-assign]
         if self.venv is not None:
             outer, inner = self.venv, self.venv.venv
-            inner.step_wait = self._timed_inner(type(inner).step_wait.__get__(inner))  # type: ignore[method-assign]
-            outer.step_wait = self._timed_outer(type(outer).step_wait.__get__(outer))  # type: ignore[method-assign]
+            # the envs' time is not the wrapper's: the inner step is subtracted
+            inner.step_wait = self._timed(type(inner).step_wait.__get__(inner), "wrapper", -1.0)  # type: ignore[method-assign]
+            outer.step_wait = self._timed(type(outer).step_wait.__get__(outer), "wrapper", 1.0)  # type: ignore[method-assign]
 
     def stop(self) -> None:
         """Back to the untimed wrappers."""
@@ -230,15 +231,6 @@ class Clock:
         if self.venv is not None:
             self.venv.__dict__.pop("step_wait", None)
             self.venv.venv.__dict__.pop("step_wait", None)
-
-    def _timed_values(self, env: ProgressInfoWrapper) -> Callable[[], Any]:
-        return self._timed(type(env)._values.__get__(env), "progress", 1.0)
-
-    def _timed_inner(self, step_wait: Callable[[], Any]) -> Callable[[], Any]:
-        return self._timed(step_wait, "wrapper", -1.0)  # the envs' time is not the wrapper's
-
-    def _timed_outer(self, step_wait: Callable[[], Any]) -> Callable[[], Any]:
-        return self._timed(step_wait, "wrapper", 1.0)
 
     def _timed(self, fn: Callable[[], Any], total: str, sign: float) -> Callable[[], Any]:
         """``fn`` adding ``sign`` times its duration to the attribute ``total``."""

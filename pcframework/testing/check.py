@@ -420,16 +420,35 @@ def _run_episodes(
     return states
 
 
-class _FingerprintCheck:
+class _ContractCheck:
+    """A check of an optional Domain method, run on each rollout state while it passes.
+
+    It is on only when the domain overrides ``method``; the first problem is
+    reported and turns it off.
+    """
+
+    method = ""
+
+    def __init__(self, domain: Domain, task: Task, env: Any, found: _TaskProblems) -> None:
+        self.domain, self.task, self.env, self.found = domain, task, env, found
+        self.on = getattr(type(domain), self.method) is not getattr(Domain, self.method)
+
+    def _fail(self, message: str) -> None:
+        self.found.add(message)
+        self.on = False
+
+
+class _FingerprintCheck(_ContractCheck):
     """Checks Domain.fingerprint and Domain.fingerprinter against the snapshots of a rollout.
 
     Equal fingerprints of a field must mean equal snapshot values of it, and the
     bound fingerprinter must return what ``fingerprint`` gives for its fields.
     """
 
+    method = "fingerprint"
+
     def __init__(self, domain: Domain, task: Task, env: Any, found: _TaskProblems) -> None:
-        self.domain, self.task, self.env, self.found = domain, task, env, found
-        self.on = type(domain).fingerprint is not Domain.fingerprint
+        super().__init__(domain, task, env, found)
         self.seen: dict[tuple[str, Any], Any] = {}
         self.bound: Any = None
         self.fields: tuple[str, ...] = ()
@@ -487,17 +506,14 @@ class _FingerprintCheck:
                 "exactly those values"
             )
 
-    def _fail(self, message: str) -> None:
-        self.found.add(message)
-        self.on = False
 
-
-class _SnapshotterCheck:
+class _SnapshotterCheck(_ContractCheck):
     """Checks Domain.snapshotter: each field alone, and all at once, as snapshot() gives it."""
 
+    method = "snapshotter"
+
     def __init__(self, domain: Domain, task: Task, env: Any, found: _TaskProblems) -> None:
-        self.domain, self.task, self.env, self.found = domain, task, env, found
-        self.on = type(domain).snapshotter is not Domain.snapshotter
+        super().__init__(domain, task, env, found)
         self.bound: dict[tuple[str, ...], Any] | None = None
 
     def check(self, state: dict[str, Any]) -> None:
@@ -527,10 +543,6 @@ class _SnapshotterCheck:
                         "snapshot's"
                     )
                     return
-
-    def _fail(self, message: str) -> None:
-        self.found.add(message)
-        self.on = False
 
 
 def _check_obs(env: Any, obs: Any, found: _TaskProblems, where: str) -> None:

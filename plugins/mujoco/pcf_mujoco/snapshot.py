@@ -159,6 +159,14 @@ def _table_top(model: Any, data: Any, body: int) -> float:
     return float(top)
 
 
+def _read_groups(reads: list[Callable[[Any], dict[str, Any]]], env: Any) -> dict[str, Any]:
+    """One fresh dict of what each field group's reader gives, in order."""
+    state: dict[str, Any] = {}
+    for read in reads:
+        state.update(read(env))
+    return state
+
+
 class StateReader:
     """Reads the state of one environment instance; names resolved once.
 
@@ -236,13 +244,11 @@ class StateReader:
             self._obj_site = self._site(model, "object0")
             self._obj_body = self._body(model, "object0")
         self._fetch_groups = self._fetch_group_list()
+        self._fetch_reads = [read for _, read in self._fetch_groups]
         self.read = self._read_fetch
 
     def _read_fetch(self, env: Any) -> dict[str, Any]:
-        state: dict[str, Any] = {}
-        for _, read in self._fetch_groups:
-            state.update(read(env))
-        return state
+        return _read_groups(self._fetch_reads, env)
 
     def _fetch_group_list(self) -> list[tuple[tuple[str, ...], Callable[[Any], dict[str, Any]]]]:
         """The Fetch fields in snapshot order, in groups read together (one Jacobian, ...)."""
@@ -298,14 +304,7 @@ class StateReader:
         reads = [read for names, read in groups if wanted.intersection(names)]
         if len(reads) == 1:
             return reads[0]
-
-        def read_some(env: Any) -> dict[str, Any]:
-            state: dict[str, Any] = {}
-            for read in reads:
-                state.update(read(env))
-            return state
-
-        return read_some
+        return lambda env: _read_groups(reads, env)
 
     # -- Shadow hand -------------------------------------------------------
     def _init_hand(self, env: Any) -> None:
