@@ -71,6 +71,7 @@ from pcframework.reward import build_reward_stage
 from pcframework.reward.wrappers import (
     BonusCollapseWarning,
     ProgressInfoWrapper,
+    ProgressValues,
     RewardVecEnvWrapper,
     _RewardCore,
 )
@@ -217,7 +218,7 @@ class Clock:
     def start(self) -> None:
         """Time every progress call and the vectorized wrapper's own code."""
         for env in self.envs:
-            env._values = self._timed(type(env)._values.__get__(env), "progress", 1.0)  # type: ignore[method-assign]
+            env._bound = self._timed(env.bound_progress(), "progress", 1.0)
         if self.venv is not None:
             outer, inner = self.venv, self.venv.venv
             # the envs' time is not the wrapper's: the inner step is subtracted
@@ -227,7 +228,7 @@ class Clock:
     def stop(self) -> None:
         """Back to the untimed wrappers."""
         for env in self.envs:
-            env.__dict__.pop("_values", None)
+            env._bound = getattr(env._bound, "untimed", env._bound)
         if self.venv is not None:
             self.venv.__dict__.pop("step_wait", None)
             self.venv.venv.__dict__.pop("step_wait", None)
@@ -242,6 +243,7 @@ class Clock:
             setattr(self, total, getattr(self, total) + sign * (counter() - t0))
             return out
 
+        timed.untimed = fn  # type: ignore[attr-defined]
         return timed
 
 
@@ -304,8 +306,19 @@ def time_chunk(model: Any, steps: int) -> tuple[float, float]:
     return done / cpu, done / wall
 
 
-def hot_path_us(n_envs: int = 16, iters: int = 5000) -> float:
-    """CPU microseconds per vectorized step spent in the wrapper core on fixed arrays."""
+def hot_path_us(
+    n_envs: int = 16, iters: int = 4000, *, row_path: bool = True, cold: bool = False
+) -> float:
+    """Microseconds per vectorized step spent in the wrapper core on fixed rows.
+
+    Args:
+        n_envs: Envs per step.
+        iters: Steps timed.
+        row_path: The core's Python row path (what runs with the progress binning
+            and the inverse-sqrt bonus), else its numpy array path.
+        cold: Sum a 32 MB array between steps (untimed), as the env and PPO push the
+            core's code and data out of the CPU caches between two steps of training.
+    """
     binning, bonus = build_reward_stage(
         "progress",
         "inverse-sqrt",
@@ -321,22 +334,29 @@ def hot_path_us(n_envs: int = 16, iters: int = 5000) -> float:
         "is_success",
         collapse_fraction=0.05,
         collapse_success=0.1,
-        collapse_window=20_000,
+        collapse_window=10**9,
     )
+    core.row_path = row_path and core.row_path
     rng = np.random.default_rng(0)
-    core.start(
-        np.arange(n_envs), [{"pcf_progress": rng.uniform(0, 9, 5)} for _ in range(n_envs)], None
-    )
+
+    def row() -> ProgressValues:
+        return ProgressValues(rng.integers(0, 9, 5).astype(np.float64).tolist())
+
+    core.start(np.arange(n_envs), [{"pcf_progress": row()} for _ in range(n_envs)], None)
     batches = [
-        [{"pcf_progress": rng.uniform(0, 9, 5), "is_success": False} for _ in range(n_envs)]
-        for _ in range(64)
+        [{"pcf_progress": row(), "is_success": False} for _ in range(n_envs)] for _ in range(64)
     ]
     rewards = np.zeros(n_envs, dtype=np.float32)
     dones = np.zeros(n_envs, dtype=bool)
-    start = time.process_time()
+    evict = np.ones(4_000_000) if cold else None
+    spent = 0.0
     for i in range(iters):
+        if evict is not None:
+            evict.sum()
+        t0 = time.perf_counter()
         core.step(rewards, None, dones, batches[i % 64])
-    return (time.process_time() - start) / iters * 1e6
+        spent += time.perf_counter() - t0
+    return spent / iters * 1e6
 
 
 def breakdown(suite: Suite, calls: int = 400) -> None:
@@ -560,8 +580,16 @@ def main() -> None:
     torch.set_num_threads(1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", BonusCollapseWarning)  # random values collapse on purpose
-        hot = hot_path_us()
-    print(f"wrapper hot path: {hot:.1f} cpu-us per vectorized step of 16 envs (5 variables)")
+        hot = {
+            (path, cache): hot_path_us(row_path=path == "rows", cold=cache == "cold")
+            for path in ("rows", "arrays")
+            for cache in ("warm", "cold")
+        }
+    print(
+        "wrapper core, us per vectorized step of 16 envs (5 variables), warm / cold caches: "
+        f"row path {hot['rows', 'warm']:.1f} / {hot['rows', 'cold']:.1f}, "
+        f"array path {hot['arrays', 'warm']:.1f} / {hot['arrays', 'cold']:.1f}"
+    )
     if not args.no_minigrid:
         suite = minigrid_suite(args.replies)
         breakdown(suite)

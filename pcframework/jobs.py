@@ -94,19 +94,15 @@ class ProgressOf:
                 return None
 
             key_of = no_fingerprints
-        memoized = memo.bind(key_of, build)
 
-        def progress() -> tuple[float, ...]:
-            try:
-                return memoized()
-            except Exception:
-                if not self._partial_ok:
-                    raise
-                out = program(full())  # a program that fails on the whole state raises here
-                self._undeclared_read()
-                return out
+        def on_error(exc: Exception) -> tuple[float, ...]:
+            if not self._partial_ok:
+                raise exc
+            out = program(full())  # a program that fails on the whole state raises here
+            self._undeclared_read()
+            return out
 
-        return progress
+        return memo.bind(key_of, build, on_error)
 
     def _undeclared_read(self) -> None:
         import warnings

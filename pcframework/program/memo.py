@@ -162,6 +162,7 @@ class ProgramMemo:
         self,
         key_of: Callable[[], tuple[Hashable, ...] | None],
         build_state: Callable[[], Mapping[str, Any]],
+        on_error: Callable[[Exception], tuple[float, ...]] | None = None,
     ) -> Callable[[], tuple[float, ...]]:
         """``lambda: self.call_key(key_of(), build_state)``, with the hit in one frame.
 
@@ -173,13 +174,26 @@ class ProgramMemo:
         Args:
             key_of: The fingerprints of the read fields now (see :meth:`call_key`).
             build_state: Builds the state snapshot.
+            on_error: Called with the exception when computing a result raises
+                (a miss, a check, or the memo off; a hit computes nothing);
+                what it returns is the result, and it may raise instead.
         """
         table_get = self._table.get  # the table is only ever cleared, never replaced
         program, call_key = self.program, self.call_key
 
+        def computed(key: tuple[Hashable, ...] | None) -> tuple[float, ...]:
+            try:
+                if not self.enabled:
+                    return program(build_state())
+                return call_key(key, build_state)
+            except Exception as exc:
+                if on_error is None:
+                    raise
+                return on_error(exc)
+
         def progress() -> tuple[float, ...]:
             if not self.enabled:
-                return program(build_state())
+                return computed(None)
             key = key_of()
             found = table_get(key)
             if found is not None:
@@ -188,7 +202,7 @@ class ProgramMemo:
                     self._until_verify = left
                     self.hits += 1
                     return found
-            return call_key(key, build_state)
+            return computed(key)
 
         return progress
 

@@ -4,6 +4,13 @@ Keys are non-negative ``int64`` values produced by a binning. When the binning
 knows the size of its key space and it is small enough, counts live in a dense
 numpy array (update and query are a few vectorized operations); otherwise in a
 dict. Both layouts save the same sparse ``(keys, counts)`` state.
+
+Each table has two equivalent hot paths: ``update`` / ``query`` over an
+``int64`` array of keys, and ``update_list`` / ``query_list`` over a Python list
+of keys. The list path touches a dense table through a ``memoryview`` of the
+same memory, one key at a time: for the few keys of one vectorized step (one
+per env) that is cheaper than a handful of numpy calls, most of all inside
+training, where PPO and the env keep numpy's code and data out of the CPU caches.
 """
 
 from __future__ import annotations
@@ -30,6 +37,15 @@ def _as_keys(keys: Any) -> np.ndarray:
     return arr.astype(np.int64, copy=False).reshape(-1)
 
 
+def _cells_of(dense: np.ndarray | None) -> memoryview | None:
+    """A flat ``memoryview`` of a dense table (shared memory), or ``None``."""
+    return None if dense is None else memoryview(dense.reshape(-1))
+
+
+def _outside(key: int, size: int | None) -> RewardError:
+    return RewardError(f"key {key} is outside the key space 0..{(size or 0) - 1}")
+
+
 class CountTable:
     """Global visit counts ``N(key)`` shared by all vectorized envs of a run.
 
@@ -50,6 +66,16 @@ class CountTable:
         self._dict: dict[int, int] = {}
         if size is not None and size <= dense_limit:
             self._dense = np.zeros(size, dtype=np.int64)
+        self._cells = _cells_of(self._dense)
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        del state["_cells"]  # a memoryview does not pickle; it is rebuilt from the array
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._cells = _cells_of(self._dense)
 
     # -- hot path ------------------------------------------------------------
     def _check_range(self, keys: np.ndarray) -> None:
@@ -86,6 +112,44 @@ class CountTable:
             return self._dense[k]
         d = self._dict
         return np.fromiter((d.get(key, 0) for key in k.tolist()), dtype=np.int64, count=k.size)
+
+    def update_list(self, keys: list[int]) -> list[int]:
+        """:meth:`update` for a list of Python ints: the same counts, as a list.
+
+        As there, every count includes the whole batch: two envs at one key
+        both get the count after both visits.
+
+        Raises:
+            RewardError: A key is outside a bounded key space.
+        """
+        size = self.size
+        cells = self._cells
+        if cells is not None:
+            for key in keys:
+                if not 0 <= key < size:  # type: ignore[operator]
+                    raise _outside(key, size)
+            for key in keys:
+                cells[key] += 1
+            return [cells[key] for key in keys]
+        d = self._dict
+        for key in keys:
+            if size is not None and not 0 <= key < size:
+                raise _outside(key, size)
+            d[key] = d.get(key, 0) + 1
+        return [d[key] for key in keys]
+
+    def query_list(self, keys: list[int]) -> list[int]:
+        """:meth:`query` for a list of Python ints (unseen keys give 0)."""
+        size = self.size
+        if size is not None:
+            for key in keys:
+                if not 0 <= key < size:
+                    raise _outside(key, size)
+        cells = self._cells
+        if cells is not None:
+            return [cells[key] for key in keys]
+        d = self._dict
+        return [d.get(key, 0) for key in keys]
 
     # -- whole-table operations ---------------------------------------------
     def items(self) -> tuple[np.ndarray, np.ndarray]:
@@ -213,6 +277,16 @@ class EpisodicCountTable:
         self._dicts: list[dict[int, int]] = [{} for _ in range(n_envs)]
         if size is not None and n_envs * size <= dense_limit:
             self._dense = np.zeros((n_envs, size), dtype=np.int32)
+        self._cells = _cells_of(self._dense)
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        del state["_cells"]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._cells = _cells_of(self._dense)
 
     def update(self, keys: Any) -> np.ndarray:
         """Count one visit per env (``keys[i]`` for env ``i``); return counts after it."""
@@ -236,6 +310,42 @@ class EpisodicCountTable:
         if self._dense is not None:
             return self._dense[self._rows, k].astype(np.int64)
         return np.array([self._dicts[i].get(key, 0) for i, key in enumerate(k.tolist())])
+
+    def update_list(self, keys: list[int]) -> list[int]:
+        """:meth:`update` for a list of Python ints (one per env): the counts, as a list."""
+        if len(keys) != self.n_envs:
+            raise RewardError(f"expected {self.n_envs} episodic keys, got {len(keys)}")
+        size = self.size
+        out = []
+        cells = self._cells
+        if cells is not None:
+            base = 0
+            for key in keys:
+                if not 0 <= key < size:  # type: ignore[operator]
+                    raise _outside(key, size)
+                n = cells[base + key] + 1
+                cells[base + key] = n
+                out.append(n)
+                base += size  # type: ignore[operator]
+            return out
+        for d, key in zip(self._dicts, keys):  # noqa: B905  (lengths checked above)
+            n = d.get(key, 0) + 1
+            d[key] = n
+            out.append(n)
+        return out
+
+    def query_list(self, keys: list[int]) -> list[int]:
+        """:meth:`query` for a list of Python ints (one per env)."""
+        if len(keys) != self.n_envs:
+            raise RewardError(f"expected {self.n_envs} episodic keys, got {len(keys)}")
+        cells = self._cells
+        if cells is not None:
+            size = self.size
+            for key in keys:
+                if not 0 <= key < size:  # type: ignore[operator]
+                    raise _outside(key, size)
+            return [cells[i * size + key] for i, key in enumerate(keys)]  # type: ignore[operator]
+        return [d.get(key, 0) for d, key in zip(self._dicts, keys)]  # noqa: B905
 
     def reset(self, env_ids: Any) -> None:
         """Forget the counts of the given envs (their episodes ended)."""

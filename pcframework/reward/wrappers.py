@@ -34,6 +34,7 @@ __all__ = [
     "BonusCollapseWarning",
     "ProgressInfoWrapper",
     "ProgressRewardWrapper",
+    "ProgressValues",
     "RewardVecEnvWrapper",
     "find_reward_wrapper",
 ]
@@ -48,15 +49,33 @@ class BonusCollapseWarning(UserWarning):
     """The count bonus has decayed to near zero while the task is still rarely solved."""
 
 
+class ProgressValues(tuple):
+    """The progress row stored in ``info["pcf_progress"]``: a tuple of floats.
+
+    It is a plain tuple in every respect except that ``copy.copy`` and
+    ``copy.deepcopy`` return it as it is (it is immutable and holds immutable
+    numbers). SB3's ``DummyVecEnv`` deep-copies every step's infos, and deep
+    copying a plain tuple of floats visits each float: about 2 us per env step,
+    most of the info dict's copy.
+    """
+
+    __slots__ = ()
+
+    def __copy__(self) -> ProgressValues:
+        return self
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> ProgressValues:
+        return self
+
+
 class ProgressInfoWrapper(gym.Wrapper):
     """Put the progress of the current state into ``info["pcf_progress"]``.
 
-    The value is a tuple of numbers, one per declared variable: the progress
-    function's output as it returned it when that is a tuple (a compiled
-    program's validated output is a tuple of floats), else its values flattened
-    into a tuple of floats. A tuple costs nothing to store and cannot be changed
-    by whoever reads the info; :class:`RewardVecEnvWrapper` turns the rows of
-    all envs into one array per step.
+    The value is a :class:`ProgressValues` tuple of floats, one per declared
+    variable: the progress function's output as it returned it (a compiled
+    program's validated output is a tuple of floats), else its values flattened.
+    A tuple costs nothing to store and cannot be changed by whoever reads the
+    info; :class:`RewardVecEnvWrapper` reads the rows of all envs in one step.
 
     Args:
         env: The environment.
@@ -82,41 +101,55 @@ class ProgressInfoWrapper(gym.Wrapper):
         self._progress_of = fn
         self._bound: Callable[[], Sequence[float]] | None = None
 
-    def _values(self) -> tuple[float, ...]:
+    def bound_progress(self) -> Callable[[], Sequence[float]]:
+        """The progress function bound to this env (bound on first use)."""
         bound = self._bound
         if bound is None:
             bind = getattr(self.progress_of, "bind", None)
             env, progress_of = self.env, self.progress_of
             bound = self._bound = bind(env) if bind is not None else lambda: progress_of(env)
-        out = bound()
-        if type(out) is tuple:
+        return bound
+
+    @staticmethod
+    def _as_values(out: Any) -> ProgressValues:
+        if type(out) is ProgressValues:
             return out
-        return tuple(np.asarray(out, dtype=np.float64).reshape(-1).tolist())
+        if type(out) is tuple:
+            return ProgressValues(out)
+        return ProgressValues(np.asarray(out, dtype=np.float64).reshape(-1).tolist())
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         """Reset and add the reset state's progress to ``info``."""
         obs, info = self.env.reset(**kwargs)
-        info[PROGRESS_KEY] = self._values()
+        info[PROGRESS_KEY] = self._as_values(self.bound_progress()())
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
         """Step and add the reached state's progress to ``info`` (in place)."""
         obs, reward, terminated, truncated, info = self.env.step(action)
-        info[PROGRESS_KEY] = self._values()
+        out = (self._bound or self.bound_progress())()
+        info[PROGRESS_KEY] = out if type(out) is ProgressValues else self._as_values(out)
         return obs, reward, terminated, truncated, info
+
+
+def _no_progress(where: str) -> RewardError:
+    return RewardError(f"{where} has no {PROGRESS_KEY!r}; wrap each env in ProgressInfoWrapper")
 
 
 def _progress_rows(infos: Sequence[dict[str, Any]], where: str) -> np.ndarray:
     try:
         rows = np.array([info[PROGRESS_KEY] for info in infos], dtype=np.float64)
     except KeyError:
-        raise RewardError(
-            f"{where} has no {PROGRESS_KEY!r}; wrap each env in ProgressInfoWrapper"
-        ) from None
+        raise _no_progress(where) from None
     except ValueError as exc:
         raise RewardError(f"progress values of different lengths in {where}: {exc}") from None
     if rows.ndim != 2:
         raise RewardError(f"progress values of different lengths in {where}")
+    if not np.isfinite(rows).all():
+        i, j = np.argwhere(~np.isfinite(rows))[0].tolist()
+        raise RewardError(
+            f"progress value {j} of env {i} is {rows[i, j]}; progress values must be finite"
+        )
     return rows
 
 
@@ -152,6 +185,14 @@ class _RewardCore:
             binning is not None and binning.needs == "progress"
         )
         self.needs_obs = binning is not None and binning.needs == "observation"
+        # the row path: the binning and the bonus work on Python lists of this step's
+        # values (exactly the array path's results; cheaper for the few rows of a step)
+        self.row_path = (
+            binning is not None
+            and binning.needs == "progress"
+            and binning.has_row_path
+            and bonus.has_row_path
+        )
         self._all = np.arange(n_envs)
         self.collapse_fraction = collapse_fraction
         self.collapse_success = collapse_success
@@ -193,21 +234,31 @@ class _RewardCore:
         dones: np.ndarray,
         infos: Sequence[dict[str, Any]],
         done_ids: np.ndarray | None = None,
-    ) -> tuple[np.ndarray, np.ndarray | None]:
+    ) -> list[float]:
         """Compute the bonus of the reached states; write the info keys.
 
         Returns:
-            ``(bonus, keys)`` arrays over envs.
+            The total reward (task reward + bonus) per env, as Python floats.
         """
-        progress = _progress_rows(infos, "step info") if self.needs_progress else None
-        keys = None
-        if self.binning is not None:
-            keys = self.binning.keys(progress, obs if self.needs_obs else None)
-        bonus = np.asarray(self.bonus.compute(keys, progress, dones), dtype=np.float64)
         ext = rewards.tolist()
-        bl = bonus.tolist()
-        if keys is not None:
-            for info, e, b, key in zip(infos, ext, bl, keys.tolist(), strict=True):
+        kl: list[int] | None
+        if self.row_path:
+            try:
+                rows = [info[PROGRESS_KEY] for info in infos]
+            except KeyError:
+                raise _no_progress("step info") from None
+            kl = self.binning.row_keys(rows)  # type: ignore[union-attr]
+            bl = self.bonus.row_bonus(kl)
+        else:
+            progress = _progress_rows(infos, "step info") if self.needs_progress else None
+            keys = None
+            if self.binning is not None:
+                keys = self.binning.keys(progress, obs if self.needs_obs else None)
+            bonus = np.asarray(self.bonus.compute(keys, progress, dones), dtype=np.float64)
+            bl = bonus.tolist()
+            kl = None if keys is None else keys.tolist()
+        if kl is not None:
+            for info, e, b, key in zip(infos, ext, bl, kl, strict=True):
                 info[EXTRINSIC_KEY] = e
                 info[BONUS_KEY] = b
                 info[KEY_KEY] = key
@@ -230,7 +281,7 @@ class _RewardCore:
         self._win_n += self.n_envs
         if self._win_n >= self.collapse_window:
             self._check_collapse()
-        return bonus, keys
+        return [e + b for e, b in zip(ext, bl, strict=True)]
 
     def success_rate(self) -> float:
         """Success over the last 100 finished episodes (0 when none finished)."""
@@ -446,8 +497,9 @@ class RewardVecEnvWrapper(VecEnvWrapper):
         bin_obs = obs
         if self.core.needs_obs and done_ids.size:
             bin_obs = _replace_rows(obs, done_ids.tolist(), infos)
-        bonus, _ = self.core.step(rewards, bin_obs, dones, infos, done_ids)
-        new_rewards = (rewards + bonus).astype(np.float32)
+        new_rewards = np.array(
+            self.core.step(rewards, bin_obs, dones, infos, done_ids), dtype=np.float32
+        )
         if done_ids.size:
             self.reset_infos = self._base.reset_infos
             reset_infos = [self.reset_infos[i] for i in done_ids.tolist()]
@@ -568,13 +620,13 @@ class ProgressRewardWrapper(gym.Wrapper):
         obs, reward, terminated, truncated, info = self.env.step(action)
         info = dict(info)
         done = np.array([bool(terminated or truncated)])
-        bonus, _ = self.core.step(
+        (total,) = self.core.step(
             np.array([float(reward)]),
             self._batch(obs) if self.core.needs_obs else None,
             done,
             [info],
         )
-        return obs, float(reward) + float(bonus[0]), terminated, truncated, info
+        return obs, total, terminated, truncated, info
 
     def stats(self, reset_window: bool = True) -> dict[str, float]:
         """Statistics for logging (see :meth:`RewardVecEnvWrapper.stats`)."""

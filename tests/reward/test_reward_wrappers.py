@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import copy
 import math
+import pickle
 import warnings
 
 import numpy as np
@@ -17,6 +19,7 @@ from pcframework.reward.wrappers import (
     BonusCollapseWarning,
     ProgressInfoWrapper,
     ProgressRewardWrapper,
+    ProgressValues,
     RewardVecEnvWrapper,
     find_reward_wrapper,
 )
@@ -77,9 +80,12 @@ def test_progress_info_values_are_tuples_and_bound_once():
     env = ProgressInfoWrapper(ChainEnv(length=3), fn)
     _, info = env.reset()
     first = info["pcf_progress"]
-    assert first == (0.0, 3.0) and type(first) is tuple
-    _, _, _, _, info = env.step(0)  # stays at 0: the function's own cached tuple, as is
-    assert info["pcf_progress"] is first
+    assert first == (0.0, 3.0) and isinstance(first, tuple) and type(first) is ProgressValues
+    # immutable floats: copying (SB3's DummyVecEnv deep-copies infos) gives the same object
+    assert copy.deepcopy(first) is first and copy.copy(first) is first
+    assert pickle.loads(pickle.dumps(first)) == first
+    _, _, _, _, info = env.step(0)  # stays at 0
+    assert info["pcf_progress"] == first
     _, _, _, _, info = env.step(1)
     assert info["pcf_progress"] == (1.0, 2.0)
     assert fn.bound == 1
