@@ -42,8 +42,11 @@ def _cells_of(dense: np.ndarray | None) -> memoryview | None:
     return None if dense is None else memoryview(dense.reshape(-1))
 
 
-def _outside(key: int, size: int | None) -> RewardError:
-    return RewardError(f"key {key} is outside the key space 0..{(size or 0) - 1}")
+def _check_list(keys: list[int], size: int | None) -> None:
+    """Raise for the first key outside ``0 .. size-1`` (nothing to check when unbounded)."""
+    if size is not None and keys and (min(keys) < 0 or max(keys) >= size):
+        bad = next(k for k in keys if not 0 <= k < size)
+        raise RewardError(f"key {bad} is outside the key space 0..{size - 1}")
 
 
 class CountTable:
@@ -122,29 +125,20 @@ class CountTable:
         Raises:
             RewardError: A key is outside a bounded key space.
         """
-        size = self.size
+        _check_list(keys, self.size)
         cells = self._cells
         if cells is not None:
-            for key in keys:
-                if not 0 <= key < size:  # type: ignore[operator]
-                    raise _outside(key, size)
             for key in keys:
                 cells[key] += 1
             return [cells[key] for key in keys]
         d = self._dict
         for key in keys:
-            if size is not None and not 0 <= key < size:
-                raise _outside(key, size)
             d[key] = d.get(key, 0) + 1
         return [d[key] for key in keys]
 
     def query_list(self, keys: list[int]) -> list[int]:
         """:meth:`query` for a list of Python ints (unseen keys give 0)."""
-        size = self.size
-        if size is not None:
-            for key in keys:
-                if not 0 <= key < size:
-                    raise _outside(key, size)
+        _check_list(keys, self.size)
         cells = self._cells
         if cells is not None:
             return [cells[key] for key in keys]
@@ -316,13 +310,12 @@ class EpisodicCountTable:
         if len(keys) != self.n_envs:
             raise RewardError(f"expected {self.n_envs} episodic keys, got {len(keys)}")
         size = self.size
+        _check_list(keys, size)
         out = []
         cells = self._cells
         if cells is not None:
             base = 0
             for key in keys:
-                if not 0 <= key < size:  # type: ignore[operator]
-                    raise _outside(key, size)
                 n = cells[base + key] + 1
                 cells[base + key] = n
                 out.append(n)
@@ -338,12 +331,10 @@ class EpisodicCountTable:
         """:meth:`query` for a list of Python ints (one per env)."""
         if len(keys) != self.n_envs:
             raise RewardError(f"expected {self.n_envs} episodic keys, got {len(keys)}")
+        _check_list(keys, self.size)
         cells = self._cells
         if cells is not None:
             size = self.size
-            for key in keys:
-                if not 0 <= key < size:  # type: ignore[operator]
-                    raise _outside(key, size)
             return [cells[i * size + key] for i, key in enumerate(keys)]  # type: ignore[operator]
         return [d.get(key, 0) for d, key in zip(self._dicts, keys)]  # noqa: B905
 

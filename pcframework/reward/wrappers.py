@@ -132,6 +132,15 @@ class ProgressInfoWrapper(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
+_BOOL = np.dtype(bool)
+
+
+def _done_list(dones: np.ndarray) -> list[int]:
+    """Indices of the finished envs (a Python scan: cheaper than numpy for a few envs)."""
+    flags = dones.tolist()
+    return [i for i, done in enumerate(flags) if done] if True in flags else []
+
+
 def _no_progress(where: str) -> RewardError:
     return RewardError(f"{where} has no {PROGRESS_KEY!r}; wrap each env in ProgressInfoWrapper")
 
@@ -233,9 +242,16 @@ class _RewardCore:
         obs: Any,
         dones: np.ndarray,
         infos: Sequence[dict[str, Any]],
-        done_ids: np.ndarray | None = None,
+        done_list: list[int] | None = None,
     ) -> list[float]:
         """Compute the bonus of the reached states; write the info keys.
+
+        Args:
+            rewards: Task rewards of all envs.
+            obs: Observations (terminal ones for finished envs), for observation binnings.
+            dones: Which envs' episodes ended.
+            infos: The step's info dicts (written in place).
+            done_list: The indices of the finished envs, when the caller has them.
 
         Returns:
             The total reward (task reward + bonus) per env, as Python floats.
@@ -271,12 +287,11 @@ class _RewardCore:
         self._log_bonus += total
         self._log_ext += sum(ext)
         self._log_n += self.n_envs
-        if done_ids is None:
-            done_ids = np.flatnonzero(dones)
-        if done_ids.size:
-            for i in done_ids.tolist():
-                self._successes.append(float(bool(infos[i].get(self.success_key, False))))
-                self.episodes += 1
+        if done_list is None:
+            done_list = _done_list(dones)
+        for i in done_list:
+            self._successes.append(float(bool(infos[i].get(self.success_key, False))))
+            self.episodes += 1
         self._win_sum += total
         self._win_n += self.n_envs
         if self._win_n >= self.collapse_window:
@@ -491,18 +506,22 @@ class RewardVecEnvWrapper(VecEnvWrapper):
     def step_wait(self) -> Any:
         """Step, add the bonus, and start the episodes of autoreset envs."""
         obs, rewards, dones, infos = self.venv.step_wait()
-        rewards = np.asarray(rewards)
-        dones = np.asarray(dones, dtype=bool)
-        done_ids = np.flatnonzero(dones)
+        # plain Python where numpy would be called on a few values (see _RewardCore.step)
+        if type(rewards) is not np.ndarray:
+            rewards = np.asarray(rewards)
+        if type(dones) is not np.ndarray or dones.dtype is not _BOOL:
+            dones = np.asarray(dones, dtype=bool)
+        done_list = _done_list(dones)
         bin_obs = obs
-        if self.core.needs_obs and done_ids.size:
-            bin_obs = _replace_rows(obs, done_ids.tolist(), infos)
+        if self.core.needs_obs and done_list:
+            bin_obs = _replace_rows(obs, done_list, infos)
         new_rewards = np.array(
-            self.core.step(rewards, bin_obs, dones, infos, done_ids), dtype=np.float32
+            self.core.step(rewards, bin_obs, dones, infos, done_list), dtype=np.float32
         )
-        if done_ids.size:
+        if done_list:
             self.reset_infos = self._base.reset_infos
-            reset_infos = [self.reset_infos[i] for i in done_ids.tolist()]
+            reset_infos = [self.reset_infos[i] for i in done_list]
+            done_ids = np.array(done_list, dtype=np.int64)
             self.core.start(
                 done_ids, reset_infos, _rows(obs, done_ids) if self.core.needs_obs else None
             )

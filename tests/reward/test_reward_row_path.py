@@ -210,3 +210,16 @@ def test_count_tables_list_and_array_paths_agree_and_survive_pickling() -> None:
         assert ep.query_list([1, 1, 9]) == ref_ep.query(np.array([1, 1, 9])).tolist() == [0, 1, 2]
         clone = pickle.loads(pickle.dumps(ep))
         assert clone.update_list([1, 1, 9]) == [1, 2, 3]
+
+
+def test_a_pickled_binning_keeps_its_statistics_in_its_own_memory() -> None:
+    core = _core("progress", "global")
+    rng = np.random.default_rng(1)
+    core.start(np.arange(N_ENVS), [{"pcf_progress": r} for r in _rows(rng)], None)
+    rows = _rows(rng)
+    binning = core.binning
+    clone = pickle.loads(pickle.dumps(binning))
+    assert clone.row_keys(rows) == binning.row_keys(rows)  # type: ignore[union-attr]
+    clone.normalizer.extreme[:] = 100.0  # type: ignore[union-attr]
+    assert binning.normalizer._extreme_cells[0] != 100.0  # type: ignore[union-attr]
+    assert clone.normalizer._extreme_cells[0] == 100.0  # type: ignore[union-attr]

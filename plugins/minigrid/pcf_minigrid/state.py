@@ -132,8 +132,10 @@ _TOKENS = itertools.count(1)
 class _Layout:
     """The layout-derived part of a snapshot, cached per env until the grid changes.
 
-    ``token`` is unique in the process for each layout built, so it fingerprints
-    every layout field (see :func:`fingerprint`).
+    ``token`` stands for the layout's content (cell types, door states, every
+    object's type, color, position, state and content): layouts of equal content
+    share it, others never do, so it fingerprints every layout field (see
+    :func:`fingerprint`).
     """
 
     __slots__ = (
@@ -273,13 +275,52 @@ def _build_layout(grid: Any, cellsv: list[Any]) -> _Layout:
     lay.things = things
     lay.read_signature = _signature_reader(things)
     lay.signature = lay.read_signature()
-    lay.token = next(_TOKENS)
+    lay.token = _content_token(width, height, cells, cell_states, objects)
     lay.width, lay.height = width, height
     lay.objects = objects
     lay.cells = _read_only(cells)  # the owners stay here; snapshots get read-only views
     lay.cell_states = _read_only(cell_states)
     lay.layout_key = zlib.crc32(cells.tobytes() + cell_states.tobytes())
     return lay
+
+
+# Layout content -> token: layouts of equal content (another episode's grid built the same
+# way, in this env or another) share a token, so memoized results for one hit for the other.
+_CONTENT_TOKENS: dict[tuple[Any, ...], int] = {}
+_CONTENT_LIMIT = 1 << 14  # contents kept; cleared beyond (new tokens then, never wrong ones)
+
+
+def _content_token(
+    width: int,
+    height: int,
+    cells: np.ndarray,
+    cell_states: np.ndarray,
+    objects: list[dict[str, Any]],
+) -> int:
+    """The token of a layout's content: everything its snapshot fields are made of."""
+    content = (
+        width,
+        height,
+        cells.tobytes(),
+        cell_states.tobytes(),
+        tuple(
+            (
+                o["type"],
+                o["color"],
+                o["pos"],
+                o["is_open"],
+                o["is_locked"],
+                None if o["contains"] is None else (o["contains"]["type"], o["contains"]["color"]),
+            )
+            for o in objects
+        ),
+    )
+    token = _CONTENT_TOKENS.get(content)
+    if token is None:
+        if len(_CONTENT_TOKENS) >= _CONTENT_LIMIT:
+            _CONTENT_TOKENS.clear()
+        token = _CONTENT_TOKENS[content] = next(_TOKENS)
+    return token
 
 
 def _base(env: gym.Env) -> Any:

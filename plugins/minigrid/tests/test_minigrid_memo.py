@@ -270,6 +270,23 @@ def test_a_layout_seen_before_comes_back_with_its_token():
     without = tokens()
     base.grid.grid[key_at] = key
     assert tokens() == opened and without != opened
-    env.reset(seed=5)  # a new grid: nothing carries over
+    env.reset(seed=5)  # a new grid of another layout
     assert tokens() not in (closed, opened, without)
     assert domain.snapshot(env, task)["objects"] == state.snapshot(env)["objects"]
+
+
+def test_layouts_of_equal_content_share_a_token_across_episodes_and_envs():
+    """Another episode (or env) built the same way hits the memo for the same layout."""
+    task, env, tokens = _layout_tokens()
+    env.reset(seed=11)
+    first = tokens()
+    grid = env.unwrapped.grid
+    env.reset(seed=12)
+    other = tokens()
+    env.reset(seed=11)  # a new grid object, the same content
+    assert env.unwrapped.grid is not grid
+    assert tokens() == first != other
+    twin = domain.make_env(task)
+    twin.reset(seed=11)
+    assert domain.fingerprinter(twin, task, ("objects",))() == first
+    assert domain.snapshot(twin, task)["objects"] == domain.snapshot(env, task)["objects"]
