@@ -377,6 +377,10 @@ class _RowKeyCache:
 
     def __init__(self, n_envs: int) -> None:
         self.per_env: list[dict[Any, int]] = [{} for _ in range(n_envs)]
+        # each env's row and key of the last step: the same row object again (a memoized
+        # program's result for an unchanged state) needs no lookup at all
+        self.last_rows: list[Any] = [None] * n_envs
+        self.last_keys: list[int] = [0] * n_envs
         self.top: list[float] | None = None
         self.on = True
         self._rows = self._hits = 0
@@ -385,12 +389,14 @@ class _RowKeyCache:
     def clear(self, top: list[float] | None) -> None:
         for keys in self.per_env:
             keys.clear()
+        self.last_rows[:] = [None] * len(self.last_rows)
         self.top = top
 
     def forget(self, env_ids: Any) -> None:
-        per_env = self.per_env
+        per_env, last_rows = self.per_env, self.last_rows
         for i in np.asarray(env_ids, dtype=np.int64).reshape(-1).tolist():
             per_env[i].clear()
+            last_rows[i] = None
 
     def tick(self, rows: int, hits: int) -> None:
         self._rows += rows
@@ -491,30 +497,39 @@ class _NormalizedBinning(Binning):
         """
         norm = self.normalizer
         cache = self._row_cache
-        if not cache.on:
-            self._check_rows(rows)
-            if norm.training:
-                norm.update_extremes_of_rows(list(zip(*rows, strict=True)))
-            cache.tick(len(rows), 0)
-            return self._combine_rows(*self.row_bins(rows, range(len(rows)), self._top()))
-        per_env = cache.per_env
-        keys: list[int | None] = [per_env[i].get(row) for i, row in enumerate(rows)]
-        new = [i for i, key in enumerate(keys) if key is None]
-        cache.tick(len(rows), len(rows) - len(new))
-        if not new:
-            return keys  # type: ignore[return-value]
-        fresh = [rows[i] for i in new]
-        self._check_rows(fresh)
+        if cache.on:
+            per_env, last_rows, last_keys = cache.per_env, cache.last_rows, cache.last_keys
+            try:
+                keys: list[int | None] = [
+                    last_keys[i] if row is last_rows[i] else per_env[i].get(row)
+                    for i, row in enumerate(rows)
+                ]
+            except TypeError:  # unhashable rows (lists, arrays): no lookups for them
+                cache.clear(None)
+            else:
+                new = [i for i, key in enumerate(keys) if key is None]
+                cache.tick(len(rows), len(rows) - len(new))
+                if new:
+                    fresh = [rows[i] for i in new]
+                    self._check_rows(fresh)
+                    if norm.training:
+                        norm.update_extremes_of_rows(list(zip(*fresh, strict=True)))
+                    top = self._top()
+                    if top != cache.top:  # the far ends moved: every known key may change
+                        cache.clear(top)
+                        new, fresh = list(range(len(rows))), list(rows)
+                    computed = self._combine_rows(*self.row_bins(fresh, new, top))
+                    for i, key in zip(new, computed, strict=True):
+                        keys[i] = key
+                        per_env[i][rows[i]] = key
+                last_rows[:] = rows
+                last_keys[:] = keys  # type: ignore[assignment]
+                return keys  # type: ignore[return-value]
+        self._check_rows(rows)
         if norm.training:
-            norm.update_extremes_of_rows(list(zip(*fresh, strict=True)))
-        top = self._top()
-        if top != cache.top:  # the far ends moved: every known key may change
-            cache.clear(top)
-            new, fresh = list(range(len(rows))), list(rows)
-        for i, key in zip(new, self._combine_rows(*self.row_bins(fresh, new, top)), strict=True):
-            keys[i] = key
-            per_env[i][rows[i]] = key
-        return keys  # type: ignore[return-value]
+            norm.update_extremes_of_rows(list(zip(*rows, strict=True)))
+        cache.tick(len(rows), 0)
+        return self._combine_rows(*self.row_bins(rows, range(len(rows)), self._top()))
 
     def _combine_rows(
         self, bins: list[list[int]], us: list[list[float]] | None

@@ -49,6 +49,9 @@ class BonusCollapseWarning(UserWarning):
     """The count bonus has decayed to near zero while the task is still rarely solved."""
 
 
+_NOTHING = object()  # no output seen yet
+
+
 class ProgressValues(tuple):
     """The progress row stored in ``info["pcf_progress"]``: a tuple of floats.
 
@@ -100,6 +103,8 @@ class ProgressInfoWrapper(gym.Wrapper):
     def progress_of(self, fn: Callable[[gym.Env], Sequence[float]]) -> None:
         self._progress_of = fn
         self._bound: Callable[[], Sequence[float]] | None = None
+        self._last_out: Any = _NOTHING
+        self._last_values = ProgressValues()
 
     def bound_progress(self) -> Callable[[], Sequence[float]]:
         """The progress function bound to this env (bound on first use)."""
@@ -121,14 +126,23 @@ class ProgressInfoWrapper(gym.Wrapper):
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         """Reset and add the reset state's progress to ``info``."""
         obs, info = self.env.reset(**kwargs)
-        info[PROGRESS_KEY] = self._as_values(self.bound_progress()())
+        out = self.bound_progress()()
+        if type(out) is tuple and out is not self._last_out:
+            self._last_out, self._last_values = out, ProgressValues(out)
+        info[PROGRESS_KEY] = self._last_values if out is self._last_out else self._as_values(out)
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
         """Step and add the reached state's progress to ``info`` (in place)."""
         obs, reward, terminated, truncated, info = self.env.step(action)
         out = (self._bound or self.bound_progress())()
-        info[PROGRESS_KEY] = out if type(out) is ProgressValues else self._as_values(out)
+        if out is self._last_out:  # the same tuple again (a memo hit on an unchanged state)
+            info[PROGRESS_KEY] = self._last_values
+        elif type(out) is tuple:  # immutable: keep it, so a repeat is the same object too
+            self._last_out, values = out, ProgressValues(out)
+            info[PROGRESS_KEY] = self._last_values = values
+        else:
+            info[PROGRESS_KEY] = self._as_values(out)
         return obs, reward, terminated, truncated, info
 
 

@@ -71,10 +71,16 @@ def _run(
     rng = np.random.default_rng(seed)
     trace: list[object] = []
     core.start(np.arange(N_ENVS), [{"pcf_progress": r} for r in _rows(rng)], None)
+    last = _rows(rng)
     for t in range(steps):
         if t == freeze_at:
             core.training = False
-        infos = [{"pcf_progress": r} for r in _rows(rng, continuous and t % 200 < 100)]
+        rows = _rows(rng, continuous and t % 200 < 100)
+        # about half the envs give the very same row object again, as a memoized program
+        # does for an unchanged state (also right after an episode start)
+        rows = [old if rng.random() < 0.5 else new for old, new in zip(last, rows, strict=True)]
+        last = rows
+        infos = [{"pcf_progress": r} for r in rows]
         rewards = rng.integers(0, 2, N_ENVS).astype(np.float32)
         dones = rng.random(N_ENVS) < 0.1
         totals = core.step(rewards, None, dones, infos)

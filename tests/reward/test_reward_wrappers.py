@@ -84,8 +84,8 @@ def test_progress_info_values_are_tuples_and_bound_once():
     # immutable floats: copying (SB3's DummyVecEnv deep-copies infos) gives the same object
     assert copy.deepcopy(first) is first and copy.copy(first) is first
     assert pickle.loads(pickle.dumps(first)) == first
-    _, _, _, _, info = env.step(0)  # stays at 0
-    assert info["pcf_progress"] == first
+    _, _, _, _, info = env.step(0)  # stays at 0: the function's same tuple, the same values
+    assert info["pcf_progress"] is first
     _, _, _, _, info = env.step(1)
     assert info["pcf_progress"] == (1.0, 2.0)
     assert fn.bound == 1
