@@ -398,6 +398,12 @@ class _RowKeyCache:
             per_env[i].clear()
             last_rows[i] = None
 
+    def switch_off(self) -> None:
+        """No lookups for :attr:`OFF_WINDOWS` windows (then one more try)."""
+        self.on, self._off_left = False, self.OFF_WINDOWS
+        self._rows = self._hits = 0
+        self.clear(None)
+
     def tick(self, rows: int, hits: int) -> None:
         self._rows += rows
         self._hits += hits
@@ -405,9 +411,9 @@ class _RowKeyCache:
             return
         if self.on:
             if self._hits < self.MIN_HIT_RATE * self._rows:
-                self.on, self._off_left = False, self.OFF_WINDOWS
-                self.clear(None)
-            elif any(len(keys) > self.MAX_ROWS for keys in self.per_env):
+                self.switch_off()
+                return
+            if any(len(keys) > self.MAX_ROWS for keys in self.per_env):
                 self.clear(self.top)
         else:
             self._off_left -= 1
@@ -504,8 +510,8 @@ class _NormalizedBinning(Binning):
                     last_keys[i] if row is last_rows[i] else per_env[i].get(row)
                     for i, row in enumerate(rows)
                 ]
-            except TypeError:  # unhashable rows (lists, arrays): no lookups for them
-                cache.clear(None)
+            except TypeError:  # unhashable rows (lists, arrays): no lookups for a while
+                cache.switch_off()
             else:
                 new = [i for i, key in enumerate(keys) if key is None]
                 cache.tick(len(rows), len(rows) - len(new))

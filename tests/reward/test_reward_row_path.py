@@ -229,3 +229,21 @@ def test_a_pickled_binning_keeps_its_statistics_in_its_own_memory() -> None:
     clone.normalizer.extreme[:] = 100.0  # type: ignore[union-attr]
     assert binning.normalizer._extreme_cells[0] != 100.0  # type: ignore[union-attr]
     assert clone.normalizer._extreme_cells[0] == 100.0  # type: ignore[union-attr]
+
+
+def test_rows_given_as_lists_are_binned_without_the_key_cache() -> None:
+    """Info rows a user put there as lists cannot be dict keys: same results, no lookups."""
+    rows_core, array_core = _core("progress", "combined"), _core("progress", "combined")
+    array_core.row_path = False
+    rng = np.random.default_rng(4)
+    starts = _rows(rng)
+    for core in (rows_core, array_core):
+        core.start(np.arange(N_ENVS), [{"pcf_progress": r} for r in starts], None)
+    for _ in range(50):
+        rows = [list(r) for r in _rows(rng)]
+        outs = []
+        for core in (rows_core, array_core):
+            infos = [{"pcf_progress": r} for r in rows]
+            outs.append((core.step(np.zeros(N_ENVS), None, np.zeros(N_ENVS, bool), infos), infos))
+        assert outs[0] == outs[1]
+    assert not rows_core.binning._row_cache.on  # type: ignore[union-attr]
