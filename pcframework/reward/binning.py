@@ -201,8 +201,8 @@ class ProgressNormalizer:
             self.first[:] = first
 
 
-def _check_finite(rows: Sequence[Sequence[float]]) -> None:
-    """Raise for the first progress value that is not finite."""
+def check_finite_rows(rows: Sequence[Sequence[float]]) -> None:
+    """Raise for the first progress value that is not finite (the row path and the arrays')."""
     for i, row in enumerate(rows):
         for j, x in enumerate(row):
             if not math.isfinite(x):
@@ -501,7 +501,6 @@ class _NormalizedBinning(Binning):
         (continuous values), the lookups stop paying and are switched off for
         a while (:class:`_RowKeyCache`).
         """
-        norm = self.normalizer
         cache = self._row_cache
         if cache.on:
             per_env, last_rows, last_keys = cache.per_env, cache.last_rows, cache.last_keys
@@ -517,9 +516,7 @@ class _NormalizedBinning(Binning):
                 cache.tick(len(rows), len(rows) - len(new))
                 if new:
                     fresh = [rows[i] for i in new]
-                    self._check_rows(fresh)
-                    if norm.training:
-                        norm.update_extremes_of_rows(list(zip(*fresh, strict=True)))
+                    self._take_in(fresh)
                     top = self._top()
                     if top != cache.top:  # the far ends moved: every known key may change
                         cache.clear(top)
@@ -531,9 +528,7 @@ class _NormalizedBinning(Binning):
                 last_rows[:] = rows
                 last_keys[:] = keys  # type: ignore[assignment]
                 return keys  # type: ignore[return-value]
-        self._check_rows(rows)
-        if norm.training:
-            norm.update_extremes_of_rows(list(zip(*rows, strict=True)))
+        self._take_in(rows)
         cache.tick(len(rows), 0)
         return self._combine_rows(*self.row_bins(rows, range(len(rows)), self._top()))
 
@@ -547,8 +542,10 @@ class _NormalizedBinning(Binning):
         extreme = self.normalizer._extreme_cells
         return [extreme[j] if t is None else t for j, t in enumerate(self.normalizer._top_fixed)]
 
-    def _check_rows(self, rows: Sequence[Sequence[float]]) -> None:
-        k = self.normalizer.k
+    def _take_in(self, rows: Sequence[Sequence[float]]) -> None:
+        """Check rows not seen before and move the running extremes by them."""
+        norm = self.normalizer
+        k = norm.k
         for row in rows:
             if len(row) != k:
                 raise RewardError(
@@ -557,7 +554,9 @@ class _NormalizedBinning(Binning):
                 )
         total = sum(map(sum, rows))
         if total - total != 0.0:  # a finite sum means every value is finite
-            _check_finite(rows)
+            check_finite_rows(rows)
+        if norm.training:
+            norm.update_extremes_of_rows(list(zip(*rows, strict=True)))
 
     _needs_u: ClassVar[bool] = False
 

@@ -226,14 +226,12 @@ class InverseSqrtBonus(Bonus):
             n_run = [n + 1 for n in self.counts.query_list(keys)]
         coef, sqrt = self.coef, math.sqrt
         scope = self.params.scope  # type: ignore[attr-defined]
-        if self.episodic is None:
+        if self.episodic is None:  # global scope (noveld, the other user, has no row path)
             return [coef / sqrt(n) for n in n_run]
         n_ep = self.episodic.update_list(keys)
         if scope == "episodic":
             return [coef / sqrt(n) for n in n_ep]
-        if scope == "combined":
-            return [coef / sqrt(a * b) for a, b in zip(n_run, n_ep, strict=True)]
-        return [coef / sqrt(n) for n in n_run]
+        return [coef / sqrt(a * b) for a, b in zip(n_run, n_ep, strict=True)]  # combined
 
     def max_bonus(self) -> float | None:
         """``coef`` (a first visit)."""

@@ -42,6 +42,22 @@ def _cells_of(dense: np.ndarray | None) -> memoryview | None:
     return None if dense is None else memoryview(dense.reshape(-1))
 
 
+class _DenseCells:
+    """Pickling for a table whose ``_cells`` is a memoryview of its ``_dense`` array."""
+
+    _dense: np.ndarray | None
+    _cells: memoryview | None
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        del state["_cells"]  # a memoryview does not pickle; it is rebuilt from the array
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._cells = _cells_of(self._dense)
+
+
 def _check_list(keys: list[int], size: int | None) -> None:
     """Raise for the first key outside ``0 .. size-1`` (nothing to check when unbounded)."""
     if size is not None and keys and (min(keys) < 0 or max(keys) >= size):
@@ -49,7 +65,7 @@ def _check_list(keys: list[int], size: int | None) -> None:
         raise RewardError(f"key {bad} is outside the key space 0..{size - 1}")
 
 
-class CountTable:
+class CountTable(_DenseCells):
     """Global visit counts ``N(key)`` shared by all vectorized envs of a run.
 
     Args:
@@ -69,15 +85,6 @@ class CountTable:
         self._dict: dict[int, int] = {}
         if size is not None and size <= dense_limit:
             self._dense = np.zeros(size, dtype=np.int64)
-        self._cells = _cells_of(self._dense)
-
-    def __getstate__(self) -> dict[str, Any]:
-        state = self.__dict__.copy()
-        del state["_cells"]  # a memoryview does not pickle; it is rebuilt from the array
-        return state
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
         self._cells = _cells_of(self._dense)
 
     # -- hot path ------------------------------------------------------------
@@ -252,7 +259,7 @@ class CountTable:
         return int(np.count_nonzero(self._dense)) if self._dense is not None else len(self._dict)
 
 
-class EpisodicCountTable:
+class EpisodicCountTable(_DenseCells):
     """Per-env visit counts that reset when that env's episode ends.
 
     Args:
@@ -271,15 +278,6 @@ class EpisodicCountTable:
         self._dicts: list[dict[int, int]] = [{} for _ in range(n_envs)]
         if size is not None and n_envs * size <= dense_limit:
             self._dense = np.zeros((n_envs, size), dtype=np.int32)
-        self._cells = _cells_of(self._dense)
-
-    def __getstate__(self) -> dict[str, Any]:
-        state = self.__dict__.copy()
-        del state["_cells"]
-        return state
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
         self._cells = _cells_of(self._dense)
 
     def update(self, keys: Any) -> np.ndarray:

@@ -26,7 +26,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from pcframework.errors import RewardError
-from pcframework.reward.binning import Binning
+from pcframework.reward.binning import Binning, check_finite_rows
 from pcframework.reward.bonus import Bonus
 from pcframework.reward.strategy import arrays_to_state, state_to_arrays
 
@@ -115,34 +115,33 @@ class ProgressInfoWrapper(gym.Wrapper):
             bound = self._bound = bind(env) if bind is not None else lambda: progress_of(env)
         return bound
 
-    @staticmethod
-    def _as_values(out: Any) -> ProgressValues:
+    def _values_of(self, out: Any) -> ProgressValues:
+        """``info["pcf_progress"]`` for the output ``out``.
+
+        A tuple output is kept with its values, so the same tuple again (a memo
+        hit on an unchanged state) gives the very same values object.
+        """
+        if out is self._last_out:
+            return self._last_values
+        if type(out) is tuple:
+            self._last_out, self._last_values = out, ProgressValues(out)
+            return self._last_values
         if type(out) is ProgressValues:
             return out
-        if type(out) is tuple:
-            return ProgressValues(out)
         return ProgressValues(np.asarray(out, dtype=np.float64).reshape(-1).tolist())
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         """Reset and add the reset state's progress to ``info``."""
         obs, info = self.env.reset(**kwargs)
-        out = self.bound_progress()()
-        if type(out) is tuple and out is not self._last_out:
-            self._last_out, self._last_values = out, ProgressValues(out)
-        info[PROGRESS_KEY] = self._last_values if out is self._last_out else self._as_values(out)
+        info[PROGRESS_KEY] = self._values_of(self.bound_progress()())
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
         """Step and add the reached state's progress to ``info`` (in place)."""
         obs, reward, terminated, truncated, info = self.env.step(action)
         out = (self._bound or self.bound_progress())()
-        if out is self._last_out:  # the same tuple again (a memo hit on an unchanged state)
-            info[PROGRESS_KEY] = self._last_values
-        elif type(out) is tuple:  # immutable: keep it, so a repeat is the same object too
-            self._last_out, values = out, ProgressValues(out)
-            info[PROGRESS_KEY] = self._last_values = values
-        else:
-            info[PROGRESS_KEY] = self._as_values(out)
+        # the same tuple again is answered here, without a call (the common case)
+        info[PROGRESS_KEY] = self._last_values if out is self._last_out else self._values_of(out)
         return obs, reward, terminated, truncated, info
 
 
@@ -169,10 +168,7 @@ def _progress_rows(infos: Sequence[dict[str, Any]], where: str) -> np.ndarray:
     if rows.ndim != 2:
         raise RewardError(f"progress values of different lengths in {where}")
     if not np.isfinite(rows).all():
-        i, j = np.argwhere(~np.isfinite(rows))[0].tolist()
-        raise RewardError(
-            f"progress value {j} of env {i} is {rows[i, j]}; progress values must be finite"
-        )
+        check_finite_rows(rows.tolist())
     return rows
 
 

@@ -228,14 +228,20 @@ def _layout(base: Any) -> _Layout:
     return lay
 
 
+# Whether ``lay`` still describes ``grid``: the same grid object, the same object in every
+# cell (WorldObj has no __eq__: the list comparison is one of identities) and the same
+# signature. One expression for _unchanged and for the code fingerprinter() generates.
+_UNCHANGED_SOURCE = (
+    "lay.grid is grid and grid.grid == lay.cells_list and lay.read_signature() == lay.signature"
+)
+_unchanged_grid: Callable[[_Layout, Any], bool] = eval(
+    compile(f"lambda lay, grid: {_UNCHANGED_SOURCE}", "<pcf_minigrid layout check>", "eval")
+)
+
+
 def _unchanged(lay: _Layout, base: Any) -> bool:
     """Whether ``lay`` still describes the grid of ``base`` (see :func:`_layout`)."""
-    grid = base.grid
-    return (
-        lay.grid is grid
-        and grid.grid == lay.cells_list  # WorldObj has no __eq__: an identity comparison
-        and lay.read_signature() == lay.signature
-    )
+    return _unchanged_grid(lay, base.grid)
 
 
 def _build_layout(grid: Any, cellsv: list[Any]) -> _Layout:
@@ -445,8 +451,7 @@ def fingerprinter(env: gym.Env, fields: tuple[str, ...]) -> Callable[[], tuple[A
         lines += [
             "        lay = seen[0]",
             "        grid = base.grid",
-            "        if (lay.grid is grid and grid.grid == lay.cells_list",
-            "                and lay.read_signature() == lay.signature):",
+            f"        if {_UNCHANGED_SOURCE}:",
             "            t = lay.token",
             "        else:",
             "            t = refresh()",
