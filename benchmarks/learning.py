@@ -101,7 +101,9 @@ def collect(
     methods: dict[str, Any] = {}
     sel = rep.get("selected") or {}
     cand = next((c for c in rep["candidates"] if c["id"] == sel.get("id")), {})
-    methods["progress-counts" + (f" ({label})" if label else "")] = {
+    preset = tomllib.loads((run_dir / "config.toml").read_text()).get("reward", {})
+    preset = preset.get("preset", "progress-counts")
+    methods[preset + (f" ({label})" if label else "")] = {
         "eval_success": sel.get("eval_success_mean"),
         "steps_to_50": cand.get("steps_to_50"),
         "steps_to_90": cand.get("steps_to_90"),
@@ -234,7 +236,7 @@ def main() -> None:
         "--label",
         default=None,
         help="name of a variant: its results go to <task>__<label>.json and its "
-        "progress-counts row reads 'progress-counts (<label>)'",
+        "main row reads '<reward preset> (<label>)', e.g. 'progress-counts (<label>)'",
     )
     args = parser.parse_args()
     args.baselines = [b for b in args.baselines.split(",") if b]

@@ -191,6 +191,7 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
     from pcframework.reward.wrappers import RewardVecEnvWrapper
     from pcframework.runs import read_jsonl, write_json
     from pcframework.train.callbacks import SuccessTracker, steps_to_success
+    from pcframework.train.replay import load_replay_buffer, save_replay_buffer
     from pcframework.train.sb3 import algorithm_class, build_algorithm, build_vec_env
 
     torch.set_num_threads(int(payload.get("torch_threads", 1)))
@@ -223,6 +224,8 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
     if (ckpt / "model.zip").is_file():
         model = algo_cls.load(ckpt / "model.zip", env=venv, device=payload.get("device", "cpu"))
         venv.load(ckpt / "reward_state.npz")
+        if (ckpt / "replay_buffer.npz").is_file():
+            load_replay_buffer(model.replay_buffer, ckpt / "replay_buffer.npz")
         tracker_state = pickle.loads((ckpt / "tracker.pkl").read_bytes())
         _truncate_curve(metrics, int(model.num_timesteps))
     else:
@@ -267,6 +270,8 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
         tmp.mkdir(exist_ok=True)
         model.save(tmp / "model.zip")
         venv.save(tmp / "reward_state.npz")
+        if getattr(model, "replay_buffer", None) is not None:  # off-policy: resume with it
+            save_replay_buffer(model.replay_buffer, tmp / "replay_buffer.npz")
         state = {
             "window": list(tracker.window),
             "episodes": tracker.episodes,
