@@ -6,7 +6,8 @@ untrusted bytes. This module writes the buffer's arrays and counters to one
 ``.npz`` file and reads them back into the buffer that the freshly built model
 already owns, checking every array's shape and dtype against it.
 
-Supported: ``ReplayBuffer``, ``DictReplayBuffer`` and ``HerReplayBuffer``.
+Supported: ``ReplayBuffer``, ``DictReplayBuffer``, ``HerReplayBuffer`` and
+``BonusHerReplayBuffer`` (:mod:`pcframework.train.her`).
 Only the filled part of the buffer is written. ``HerReplayBuffer`` keeps each
 transition's ``info`` dict for ``compute_reward``; those dicts are not plain
 arrays and are restored as empty dicts (gymnasium-robotics' ``compute_reward``
@@ -25,7 +26,7 @@ from pcframework.errors import PcfError
 __all__ = ["ReplayStateError", "load_replay_buffer", "save_replay_buffer"]
 
 _FLAT = ("actions", "rewards", "dones", "timeouts")
-_HER = ("ep_start", "ep_length", "_current_ep_start")
+_HER = ("ep_start", "ep_length", "_current_ep_start", "bonuses")
 
 
 class ReplayStateError(PcfError):

@@ -46,7 +46,9 @@ def algorithm_class(name: str) -> type[BaseAlgorithm]:
 def resolve_hyperparams(hyperparams: dict[str, Any]) -> dict[str, Any]:
     """Turn config-friendly values into SB3 objects.
 
-    ``replay_buffer_class = "HerReplayBuffer"`` becomes the class;
+    ``replay_buffer_class = "HerReplayBuffer"`` (or ``"BonusHerReplayBuffer"``,
+    :mod:`pcframework.train.her`, or any class in SB3's ``buffers`` module) becomes
+    the class;
     ``policy_kwargs.net_arch`` stays as given.
 
     Args:
@@ -61,10 +63,15 @@ def resolve_hyperparams(hyperparams: dict[str, Any]) -> dict[str, Any]:
         import stable_baselines3.common.buffers as buffers
         from stable_baselines3 import HerReplayBuffer
 
-        classes = {"HerReplayBuffer": HerReplayBuffer}
+        from pcframework.train.her import BonusHerReplayBuffer
+
+        classes = {"HerReplayBuffer": HerReplayBuffer, "BonusHerReplayBuffer": BonusHerReplayBuffer}
         cls = classes.get(rb) or getattr(buffers, rb, None)
         if cls is None:
-            raise ConfigError(f"unknown replay_buffer_class {rb!r}; use 'HerReplayBuffer'")
+            raise ConfigError(
+                f"unknown replay_buffer_class {rb!r}; use 'HerReplayBuffer',"
+                " 'BonusHerReplayBuffer' or an SB3 buffer such as 'DictReplayBuffer'"
+            )
         out["replay_buffer_class"] = cls
     pk = out.get("policy_kwargs")
     if isinstance(pk, dict) and isinstance(pk.get("activation_fn"), str):
