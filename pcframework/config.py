@@ -69,6 +69,13 @@ class ProgramConfig(_Model):
         memoize: Reuse a program's result when the state fields it reads are
             unchanged, and build only those fields when it runs (exact; see
             ``docs/strategies.md``, "What the reward stage costs").
+        guarded: In training and evaluation, run every program call that is not
+            a memo hit in the job's guarded worker process (wall-clock and memory
+            limits no program code can evade; ``docs/security.md``). Turn off only
+            for programs you wrote yourself.
+        call_timeout_s: Wall-clock limit of one guarded call.
+        worker_memory_mb: Address space the guarded worker may add to what it
+            inherits from the job.
     """
 
     samples: int = Field(default=4, ge=1, le=64)
@@ -77,6 +84,9 @@ class ProgramConfig(_Model):
     probe_steps: int = Field(default=64, ge=1)
     tick_budget: int = Field(default=100_000, gt=0)
     memoize: bool = True
+    guarded: bool = True
+    call_timeout_s: float = Field(default=2.0, gt=0, le=600)
+    worker_memory_mb: int = Field(default=1024, ge=64)
 
 
 REWARD_PRESETS: dict[str, dict[str, Any]] = {

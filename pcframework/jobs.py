@@ -16,6 +16,8 @@ Payload keys:
     until_steps (int): train until this many env steps in total (resumes from
         the job's checkpoint when there is one),
     checkpoint_every (int), window (int), tick_budget (int), memoize (bool),
+    guarded (bool), call_timeout_s (float), worker_memory_mb (int): the job's
+        guarded worker for program calls (:class:`~pcframework.program.worker.GuardedProgram`),
     eval_seeds (list[int]), eval_episodes (int), deterministic (bool) for ``eval``.
 """
 
@@ -166,12 +168,30 @@ def _compile(payload: dict[str, Any]) -> Any:
     from pcframework.program import compile_program
 
     helpers = payload["domain"].feature_library(payload["task"]).functions
-    return compile_program(
+    program = compile_program(
         source,
         helpers,
         kind=payload.get("program_kind", "progress"),
         tick_budget=payload.get("tick_budget", 100_000),
     )
+    if not payload.get("guarded", True):
+        return program
+    from pcframework.program.worker import GuardedProgram
+
+    # forked now, before the job builds envs and its learner (no threads to inherit)
+    return GuardedProgram(
+        program,
+        name=f"program {payload.get('job_id', '')}".strip(),
+        call_timeout_s=float(payload.get("call_timeout_s", 2.0)),
+        memory_mb=int(payload.get("worker_memory_mb", 1024)),
+    )
+
+
+def _close(program: Any) -> None:
+    """Stop a guarded program's worker (nothing to do for an in-process program)."""
+    close = getattr(type(program), "close", None)
+    if close is not None:
+        close(program)
 
 
 def _truncate_curve(path: Path, upto_steps: int) -> None:
@@ -186,6 +206,7 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
     import torch
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
+    from pcframework.errors import ProgramCrashed
     from pcframework.program.schema import Variable
     from pcframework.reward import build_reward_stage
     from pcframework.reward.wrappers import RewardVecEnvWrapper
@@ -291,12 +312,19 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
 
     remaining = until - int(model.num_timesteps)
     if remaining > 0:
-        model.learn(
-            total_timesteps=remaining,
-            callback=CallbackList([tracker, _Checkpoint()]),
-            reset_num_timesteps=False,
-            tb_log_name="train",
-        )
+        try:
+            model.learn(
+                total_timesteps=remaining,
+                callback=CallbackList([tracker, _Checkpoint()]),
+                reset_num_timesteps=False,
+                tb_log_name="train",
+            )
+        except ProgramCrashed as exc:  # a broken limit: say where training stopped
+            raise ProgramCrashed(
+                f"{exc} (training stopped at env step {model.num_timesteps})"
+            ) from None
+        finally:
+            _close(program)
     save_checkpoint()
     model.save(out / "model.zip")
     venv.save(out / "reward_state.npz")
@@ -358,6 +386,7 @@ def _evaluate(payload: dict[str, Any]) -> dict[str, Any]:
     )
     if load_env is not None:
         load_env.close()
+    _close(program)
     data = {"status": "ok", "job_id": payload["job_id"], **result.to_dict()}
     write_json(out / payload.get("eval_file", "eval.json"), data)
     return data

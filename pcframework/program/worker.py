@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import pickle
 import select
 import signal
 import time
@@ -28,7 +29,7 @@ from pcframework.errors import ProgramCrashed, ProgramError
 if TYPE_CHECKING:
     from pcframework.program.sandbox import Program
 
-__all__ = ["run_isolated", "smoke_test"]
+__all__ = ["GuardedProgram", "run_isolated", "smoke_test"]
 
 _ERROR_CLASSES: dict[str, type[errors.PcfError]] = {
     cls.__name__: cls
@@ -56,18 +57,15 @@ def _vm_bytes() -> int:
     return 0
 
 
-def _limit_child(memory_mb: int, cpu_s: float) -> None:
+def _limit_child(memory_mb: int, cpu_s: float | None) -> None:
     import resource
 
     extra = memory_mb * 1024 * 1024
     limit = _vm_bytes() + extra
-    for name, value in (
-        ("RLIMIT_AS", limit),
-        ("RLIMIT_CPU", max(1, math.ceil(cpu_s))),
-        ("RLIMIT_FSIZE", 0),
-        ("RLIMIT_NPROC", 0),
-        ("RLIMIT_CORE", 0),
-    ):
+    limits = [("RLIMIT_AS", limit), ("RLIMIT_FSIZE", 0), ("RLIMIT_NPROC", 0), ("RLIMIT_CORE", 0)]
+    if cpu_s is not None:  # a persistent worker has a wall-clock watchdog per call instead
+        limits.append(("RLIMIT_CPU", max(1, math.ceil(cpu_s))))
+    for name, value in limits:
         res = getattr(resource, name, None)
         if res is None:
             continue
@@ -90,28 +88,15 @@ def _child(
     if faulthandler.is_enabled():
         faulthandler.disable()
     _limit_child(memory_mb, cpu_s)
-    reply: dict[str, Any]
-    try:
-        reply = {"ok": [list(program.call_in_process(s)) for s in states]}
-    except MemoryError:
-        reply = {"error": "ProgramCrashed", "message": f"ran out of memory (limit {memory_mb} MB)"}
-    except errors.PcfError as exc:
-        if getattr(exc, "out_of_memory", False):
-            reply = {
-                "error": "ProgramCrashed",
-                "message": f"ran out of memory (limit {memory_mb} MB)",
-            }
-        else:
-            reply = {
-                "error": type(exc).__name__,
-                "message": getattr(exc, "message", str(exc)),
-                "line": getattr(exc, "line", None),
-            }
-    data = json.dumps(reply).encode("utf-8")
-    view = memoryview(data)
-    while view:
-        n = os.write(fd, view)
-        view = view[n:]
+    results = []
+    for state in states:
+        reply = _call_reply(program, state, memory_mb)
+        if "ok" not in reply:
+            break
+        results.append(reply["ok"])
+    else:
+        reply = {"ok": results}
+    _write_all(fd, json.dumps(reply).encode("utf-8"))
 
 
 def _describe_status(status: int, memory_mb: int) -> str:
@@ -261,3 +246,253 @@ def smoke_test(
     results = run_isolated(program, states, timeout_s=timeout_s, memory_mb=memory_mb)
     program.smoke_tested = True
     return results
+
+
+# -- the persistent guarded worker of a training or evaluation job -------------
+_STATE_GLOBALS = {
+    ("numpy", "ndarray"),
+    ("numpy", "dtype"),
+    ("numpy.core.multiarray", "_reconstruct"),
+    ("numpy.core.multiarray", "scalar"),
+    ("numpy._core.multiarray", "_reconstruct"),
+    ("numpy._core.multiarray", "scalar"),
+    ("numpy.core.numeric", "_frombuffer"),
+    ("numpy._core.numeric", "_frombuffer"),
+}
+
+
+class _StateUnpickler(pickle.Unpickler):
+    """Reads the parent's own snapshots: plain containers, numpy arrays and scalars only."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        if (module, name) in _STATE_GLOBALS or (
+            module in ("numpy", "numpy.dtypes") and name.endswith("DType")
+        ):
+            return super().find_class(module, name)
+        raise pickle.UnpicklingError(f"a state may not hold {module}.{name}")
+
+
+def _read_exact(fd: int, n: int) -> bytes:
+    chunks, left = [], n
+    while left:
+        chunk = os.read(fd, min(left, 1 << 20))
+        if not chunk:
+            return b""
+        chunks.append(chunk)
+        left -= len(chunk)
+    return b"".join(chunks)
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view) :]
+
+
+def _call_reply(program: Program, state: Any, memory_mb: int) -> dict[str, Any]:
+    """One call in the worker, as the JSON reply the parent reads."""
+    out_of_memory = {
+        "error": "ProgramCrashed",
+        "message": f"ran out of memory (limit {memory_mb} MB)",
+    }
+    try:
+        return {"ok": list(program.call_in_process(state))}
+    except MemoryError:
+        return out_of_memory
+    except errors.PcfError as exc:
+        if getattr(exc, "out_of_memory", False):
+            return out_of_memory
+        return {
+            "error": type(exc).__name__,
+            "message": getattr(exc, "message", str(exc)),
+            "line": getattr(exc, "line", None),
+        }
+
+
+def _serve(program: Program, requests: int, replies: int, memory_mb: int) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    import faulthandler
+    import io
+
+    if faulthandler.is_enabled():
+        faulthandler.disable()
+    _limit_child(memory_mb, None)
+    while True:
+        header = _read_exact(requests, 4)
+        if not header:  # the job closed the pipe or died: nothing more to do
+            return
+        data = _read_exact(requests, int.from_bytes(header, "little"))
+        try:
+            state = _StateUnpickler(io.BytesIO(data)).load()
+        except Exception as exc:  # noqa: BLE001 - reported to the parent as a domain error
+            reply: dict[str, Any] = {"error": "DomainError", "message": f"bad state: {exc}"}
+        else:
+            reply = _call_reply(program, state, memory_mb)
+        out = json.dumps(reply).encode("utf-8")
+        _write_all(replies, len(out).to_bytes(4, "little") + out)
+
+
+class GuardedProgram:
+    """A program whose every call runs in one persistent, limited worker process.
+
+    The worker is forked once, when the guard is made (before the job builds its
+    envs and its learner), keeps the compiled program, and answers one call at a
+    time: the parent sends the state (its own snapshot, pickled; the worker
+    unpickles only containers, numpy arrays and scalars) and reads the validated
+    result back as JSON, never as a pickle. The worker runs under an address-space
+    limit (``RLIMIT_AS``, ``memory_mb`` above what it inherits), may not write files
+    or start processes, and each call has a wall-clock limit that the parent's
+    watchdog enforces with ``SIGKILL``: no program code, C-level work included, can
+    hang or exhaust the training process. After a limit is broken the guard stays
+    failed and every later call raises the same error.
+
+    Every attribute other than the call comes from the wrapped program
+    (``variables``, ``source``, ``entry``, ...), so the memo and the reward stage use
+    it as they use a :class:`~pcframework.program.sandbox.Program`; memo hits never
+    reach the worker.
+
+    Args:
+        program: The compiled program.
+        name: How errors name the program (e.g. the candidate id).
+        call_timeout_s: Wall-clock limit of one call.
+        memory_mb: Address space the worker may add to what it inherits.
+    """
+
+    def __init__(
+        self,
+        program: Program,
+        *,
+        name: str = "the program",
+        call_timeout_s: float = 2.0,
+        memory_mb: int = 1024,
+    ) -> None:
+        self.program = program
+        self.name = name
+        self.call_timeout_s = float(call_timeout_s)
+        self.memory_mb = int(memory_mb)
+        self.calls = 0
+        self._failed: errors.PcfError | None = None
+        req_read, self._requests = os.pipe()
+        self._replies, rep_write = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # pragma: no cover - runs in the child
+            code = 0
+            try:
+                os.close(self._requests)
+                os.close(self._replies)
+                _serve(program, req_read, rep_write, self.memory_mb)
+            except BaseException:  # noqa: BLE001 - the child must never return into the caller
+                code = 3
+            finally:
+                os._exit(code)
+        os.close(req_read)
+        os.close(rep_write)
+        self._pid: int | None = pid
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.program, name)
+
+    def __call__(self, state: Mapping[str, Any]) -> tuple[float, ...]:
+        """Run the program on ``state`` in the worker, within the limits.
+
+        Raises:
+            ProgramCrashed: The call broke the wall-clock or memory limit, or the
+                worker died; the message names the program, the call and the limit.
+            ProgramRuntimeError, ProgramBudgetError, ProgramOutputError, DomainError:
+                As the program raises them in process.
+        """
+        if self._failed is not None:
+            raise self._failed
+        self.calls += 1
+        try:
+            data = pickle.dumps(state, protocol=5)
+        except Exception as exc:  # noqa: BLE001 - any unpicklable object in the state
+            raise errors.DomainError(f"a state must hold plain data only: {exc}") from None
+        try:
+            _write_all(self._requests, len(data).to_bytes(4, "little") + data)
+            reply = self._reply()
+        except OSError:
+            reply = None
+        if reply is None:
+            raise self._fail(self._died())
+        if "ok" in reply:
+            return _parse_results([reply["ok"]], 1)[0]
+        cls = _ERROR_CLASSES.get(str(reply.get("error")), ProgramCrashed)
+        message = str(reply.get("message", ""))[:300]
+        line = reply.get("line")
+        line = line if type(line) is int else None
+        if cls is ProgramCrashed:
+            raise self._fail(f"{message} on call {self.calls}")
+        if issubclass(cls, ProgramError):
+            raise cls(message, line)
+        raise cls(message)
+
+    def _reply(self) -> dict[str, Any] | None:
+        deadline = time.monotonic() + self.call_timeout_s
+        buf = b""
+        need = 4
+        size = None
+        while len(buf) < need:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                self._kill()
+                raise self._fail(
+                    f"call {self.calls} did not finish within the {self.call_timeout_s:g} s"
+                    " wall-clock limit"
+                )
+            ready, _, _ = select.select([self._replies], [], [], left)
+            if not ready:
+                continue
+            chunk = os.read(self._replies, need - len(buf))
+            if not chunk:
+                return None
+            buf += chunk
+            if size is None and len(buf) == 4:
+                size = int.from_bytes(buf, "little")
+                if size > _MAX_REPLY:
+                    self._kill()
+                    raise self._fail("the worker sent an oversized reply")
+                buf, need = b"", size
+        try:
+            reply = json.loads(buf.decode("utf-8"))
+        except (ValueError, UnicodeDecodeError):
+            return None
+        return reply if isinstance(reply, dict) else None
+
+    def _died(self) -> str:
+        status = self._kill()
+        what = _describe_status(status, self.memory_mb) if status is not None else "worker gone"
+        return f"{what} on call {self.calls}"
+
+    def _fail(self, what: str) -> ProgramCrashed:
+        self._failed = ProgramCrashed(f"{self.name}: {what}")
+        self.close()
+        return self._failed
+
+    def _kill(self) -> int | None:
+        """Stop the worker; return its wait status (``None`` when already reaped)."""
+        if self._pid is None:
+            return None
+        try:
+            os.kill(self._pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        _, status = os.waitpid(self._pid, 0)
+        self._pid = None
+        return status
+
+    def close(self) -> None:
+        """Stop the worker and close the pipes (idempotent)."""
+        self._kill()
+        for fd in (self._requests, self._replies):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        self._requests = self._replies = -1
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
