@@ -14,7 +14,9 @@ building the snapshot on a hit) or one computed from the snapshot values by
 
 Three guards keep it honest:
 
-- A program whose reads cannot be bounded is never memoized.
+- A program whose reads cannot be bounded is never memoized; one that rebinds
+  a helper's name inside a function (so the read analysis could mistake the
+  local for the helper) is not either, and :func:`memo_for` warns.
 - Every ``verify_every``-th hit is recomputed and compared; a mismatch (a helper
   that declared too few fields, or is not pure) warns once with
   :class:`MemoMismatchWarning` and turns the memo off for good.
@@ -284,7 +286,20 @@ def memo_for(
     **kwargs: Any,
 ) -> ProgramMemo:
     """A :class:`ProgramMemo` for a compiled :class:`~pcframework.program.sandbox.Program`."""
-    from pcframework.program.reads import state_reads
+    from pcframework.program.reads import shadowing_names, state_reads
 
     reads = state_reads(program.source, program.entry, helpers)
-    return ProgramMemo(program, reads, size=size, **kwargs)
+    memo = ProgramMemo(program, reads, size=size, **kwargs)
+    shadowed = shadowing_names(program.source, helpers) if reads is None else []
+    if shadowed:
+        memo.reason = (
+            f"the program rebinds {', '.join(repr(n) for n in shadowed[:5])} inside a function, "
+            "which shadows a helper or one of its own functions"
+        )
+        warnings.warn(
+            f"progress program: memoization is off because {memo.reason}; rename the local "
+            "name to have it memoized",
+            MemoMismatchWarning,
+            stacklevel=2,
+        )
+    return memo

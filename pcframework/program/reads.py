@@ -11,6 +11,13 @@ the program may read anything, and it is not memoized.
 
 The answer over-approximates: a field read only in some branch still counts,
 so two states that agree on every returned field give the same result.
+
+Calls are resolved by name, so a program that binds, anywhere inside its
+functions, a name that is also a helper or one of its own top-level functions
+(a nested ``def path_distance(s): ...``, a parameter, a loop variable, an
+assignment) gets ``None``: a call of that name might be the local one, whose
+reads the helper's declaration does not cover. :func:`shadowing_names` lists
+such names so the memo can say why it is off.
 """
 
 from __future__ import annotations
@@ -19,7 +26,7 @@ import ast
 from collections.abc import Callable, Mapping
 from typing import Any
 
-__all__ = ["helper_reads", "state_reads"]
+__all__ = ["helper_reads", "shadowing_names", "state_reads"]
 
 READS_ATTR = "__pcf_reads__"
 
@@ -50,17 +57,59 @@ def state_reads(
     """
     try:
         tree = ast.parse(source)
-    except SyntaxError:
+    except (SyntaxError, ValueError, RecursionError, MemoryError):
         return None
     functions = {n.name: n for n in tree.body if isinstance(n, ast.FunctionDef)}
     fn = functions.get(entry)
     if fn is None or not fn.args.args:
+        return None
+    if _shadowing(functions, helpers or {}):
         return None
     analysis = _Analysis(functions, dict(helpers or {}))
     try:
         return frozenset(analysis.function(entry, (0,)))
     except _Unknown:
         return None
+
+
+def _local_names(functions: Mapping[str, ast.FunctionDef]) -> set[str]:
+    """Every name bound inside the bodies of the program's functions."""
+    names: set[str] = set()
+    for fn in functions.values():
+        for node in ast.walk(fn):
+            if node is not fn and isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                names.add(node.name)
+            elif isinstance(node, ast.arg):
+                names.add(node.arg)
+            elif isinstance(node, ast.Name) and not isinstance(node.ctx, ast.Load):
+                names.add(node.id)
+            elif isinstance(node, ast.ExceptHandler) and node.name:
+                names.add(node.name)
+    return names
+
+
+def _shadowing(
+    functions: Mapping[str, ast.FunctionDef], helpers: Mapping[str, Callable[..., Any]]
+) -> set[str]:
+    return _local_names(functions) & (set(helpers) | set(functions))
+
+
+def shadowing_names(source: str, helpers: Mapping[str, Callable[..., Any]]) -> list[str]:
+    """Helper or program-function names that the program rebinds inside a function.
+
+    Args:
+        source: Program source.
+        helpers: The feature-library helpers by name.
+
+    Returns:
+        The names, sorted (empty when nothing is shadowed or the source does not parse).
+    """
+    try:
+        tree = ast.parse(source)
+    except (SyntaxError, ValueError, RecursionError, MemoryError):
+        return []
+    functions = {n.name: n for n in tree.body if isinstance(n, ast.FunctionDef)}
+    return sorted(_shadowing(functions, helpers))
 
 
 class _Analysis:
