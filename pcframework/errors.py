@@ -139,6 +139,7 @@ class ProgramError(PcfError):
     """
 
     def __init__(self, message: str, line: int | None = None) -> None:
+        message = " ".join(str(message).split())  # always one line
         self.line = line
         self.message = message
         text = f"line {line}: {message}" if line else message

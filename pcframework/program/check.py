@@ -3,34 +3,55 @@
 The steps, in order (each rejection is one :class:`~pcframework.errors.ProgramError`
 subclass with the program's own line number):
 
-1. parse (``SyntaxError`` -> :class:`ProgramCompileError`);
+1. parse (``SyntaxError`` -> :class:`ProgramCompileError`), then the size and
+   nesting limits (:data:`MAX_SOURCE_CHARS`, :data:`MAX_NESTING`);
 2. the static policy of :class:`PolicyChecker` (:class:`ProgramPolicyError`);
-3. the ``VARIABLES`` declaration and the entry function (:class:`DeclarationError`);
+   the top level is exactly one ``VARIABLES`` literal (progress programs), the
+   function definitions and docstrings: nothing runs at compile time;
+3. the ``VARIABLES`` declaration, read with ``ast.literal_eval`` after a bounded
+   walk (:data:`MAX_LITERAL_DEPTH`, :data:`MAX_LITERAL_NODES`), and the entry
+   function (:class:`DeclarationError`);
 4. the RestrictedPython transform (:class:`ProgramCompileError`), then the
    sandbox's own transform (:class:`GuardInjector`): a tick at every function
    entry, loop iteration and comprehension item, and guarded arithmetic.
 
 The result, a :class:`CheckedProgram`, holds a code object that only runs
-against the guarded globals that :mod:`pcframework.program.sandbox` builds.
+against the guarded globals that :mod:`pcframework.program.sandbox` builds. Its
+module body holds function definitions only (the ``VARIABLES`` value is
+carried apart, as data), so running it defines functions and nothing else.
+
+:func:`check_program` raises nothing but :class:`~pcframework.errors.ProgramError`
+subclasses, whatever the input: parser and transformer failures on
+pathological text (``RecursionError``, ``MemoryError``, ...) are caught at its
+boundary.
 """
 
 from __future__ import annotations
 
 import ast
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from pydantic import ValidationError
 from RestrictedPython.transformer import RestrictingNodeTransformer
 
-from pcframework.errors import DeclarationError, ProgramCompileError, ProgramPolicyError
+from pcframework.errors import (
+    DeclarationError,
+    ProgramCompileError,
+    ProgramError,
+    ProgramPolicyError,
+)
 from pcframework.program.schema import Declaration, Variable
 
 __all__ = [
     "CATCHABLE_EXCEPTIONS",
     "FILENAME",
     "INJECTED_NAMES",
+    "MAX_LITERAL_DEPTH",
+    "MAX_LITERAL_NODES",
+    "MAX_NESTING",
+    "MAX_SOURCE_CHARS",
     "CheckedProgram",
     "GuardInjector",
     "PolicyChecker",
@@ -40,6 +61,20 @@ __all__ = [
 
 #: Filename of compiled program code; tracebacks are matched on it.
 FILENAME = "<program>"
+
+#: Longest program source accepted, in characters.
+MAX_SOURCE_CHARS = 100_000
+
+#: Deepest syntax-tree nesting accepted (``a+a+...+a`` of 300 terms is 300 deep);
+#: the recursive passes after parsing (RestrictedPython, compile) stay far from
+#: Python's recursion limit below it.
+MAX_NESTING = 100
+
+#: Deepest nesting of the ``VARIABLES`` literal (a list of dicts of lists is 3).
+MAX_LITERAL_DEPTH = 8
+
+#: Most syntax nodes in the ``VARIABLES`` literal.
+MAX_LITERAL_NODES = 10_000
 
 #: Exception classes a program may name in ``except``. The sandbox's own stop
 #: signals (budget, guard violations) derive from ``BaseException`` only, so no
@@ -88,6 +123,7 @@ INJECTED_NAMES = frozenset(
         "_neg_",
         "_pos_",
         "_inv_",
+        "_set_",
     }
 )
 
@@ -143,6 +179,9 @@ class CheckedProgram:
         variables: Declared variables (``[]`` for ``kind="reward"``).
         code: The guarded code object; run it only with sandbox globals.
         entry: Name of the entry function (``progress`` or ``reward``).
+        constants: Top-level names bound to data rather than code (``VARIABLES``,
+            as ``ast.literal_eval`` read it); the sandbox puts them in the
+            program's globals, frozen.
     """
 
     kind: Literal["progress", "reward"]
@@ -150,6 +189,38 @@ class CheckedProgram:
     variables: list[Variable]
     code: Any
     entry: str
+    constants: dict[str, Any] = field(default_factory=dict)
+
+
+def _assigns_variables(stmt: ast.stmt) -> bool:
+    """Whether ``stmt`` is the statement ``VARIABLES = ...`` (plain or annotated)."""
+    if isinstance(stmt, ast.Assign):
+        return len(stmt.targets) == 1 and _is_name(stmt.targets[0], "VARIABLES")
+    if isinstance(stmt, ast.AnnAssign):
+        return stmt.value is not None and _is_name(stmt.target, "VARIABLES")
+    return False
+
+
+def _is_name(node: ast.AST, name: str) -> bool:
+    return isinstance(node, ast.Name) and node.id == name
+
+
+def _nesting(root: ast.AST, limit: int) -> tuple[int, int]:
+    """Depth and node count of ``root``'s tree, walked without recursion.
+
+    Stops counting once the depth passes ``limit`` (the caller rejects then).
+    """
+    deepest, count = 0, 0
+    stack = [(root, 1)]
+    while stack:
+        node, depth = stack.pop()
+        count += 1
+        if depth > deepest:
+            deepest = depth
+            if deepest > limit:
+                break
+        stack.extend((child, depth + 1) for child in ast.iter_child_nodes(node))
+    return deepest, count
 
 
 def _is_default_literal(node: ast.AST) -> bool:
@@ -177,40 +248,39 @@ class PolicyChecker(ast.NodeVisitor):
     def _reject(self, node: ast.AST, message: str) -> None:
         raise ProgramPolicyError(message, getattr(node, "lineno", None))
 
-    def check(self, tree: ast.Module, skip: frozenset[str] = frozenset()) -> None:
+    def check(self, tree: ast.Module, kind: str = "progress") -> None:
         """Check a parsed module.
+
+        The top level may hold the function definitions, docstrings and, for a
+        progress program, exactly one ``VARIABLES = <literal>`` (validated by
+        :func:`parse_declaration`); nothing else, so nothing runs at compile
+        time.
 
         Args:
             tree: The parsed program.
-            skip: Top-level names whose literal value another check validates.
+            kind: ``"progress"`` (one ``VARIABLES``) or ``"reward"`` (none).
 
         Raises:
             ProgramPolicyError: The first rule broken, with its line.
         """
+        declared = False
         for stmt in tree.body:
             if isinstance(stmt, ast.FunctionDef):
                 continue
             if isinstance(stmt, ast.Expr) and isinstance(stmt.value, ast.Constant):
-                continue  # docstring or stray literal
-            if isinstance(stmt, (ast.Assign, ast.AnnAssign)):
-                targets = stmt.targets if isinstance(stmt, ast.Assign) else [stmt.target]
-                if all(isinstance(t, ast.Name) for t in targets) and stmt.value is not None:
-                    if all(t.id in skip for t in targets):  # type: ignore[attr-defined]
-                        continue
-                    try:
-                        ast.literal_eval(stmt.value)
-                    except (ValueError, TypeError, SyntaxError, MemoryError, RecursionError):
-                        self._reject(
-                            stmt,
-                            "top-level assignments must be literal constants; compute values "
-                            "inside the function",
-                        )
-                    continue
+                if isinstance(stmt.value.value, str):
+                    continue  # a docstring
+            if kind == "progress" and _assigns_variables(stmt):
+                if declared:
+                    self._reject(stmt, "VARIABLES is assigned twice; declare it exactly once")
+                declared = True
+                continue
             if isinstance(stmt, (ast.Import, ast.ImportFrom)):
                 self.visit(stmt)
             self._reject(
                 stmt,
-                "top-level code must be literal constants and function definitions only",
+                "top-level code must be the VARIABLES literal and function definitions only; "
+                "put constants and computations inside the function",
             )
         self.visit(tree)
 
@@ -310,6 +380,10 @@ class GuardInjector(ast.NodeTransformer):
     comparison operator becomes a guard call such as ``_mul_(a, b)``: numbers
     take a fast path; sequences, big integers and arrays get size caps and are
     charged for what they allocate. f-string values pass through ``_fmt_``.
+
+    Set displays and set comprehensions become ``_set_([...])`` calls, which
+    build the sandbox's ordered set (its iteration order does not depend on the
+    process's hash seed).
 
     It also removes RestrictedPython hooks that are no-ops in this sandbox (its
     ``_getiter_`` is plain ``iter``), and indexing with a literal key (which
@@ -470,6 +544,19 @@ class GuardInjector(ast.NodeTransformer):
         call = ast.Call(func=ast.Name(name, ast.Load()), args=[node.operand], keywords=[])
         return ast.copy_location(call, node)
 
+    def visit_Set(self, node: ast.Set) -> ast.AST:  # noqa: D102
+        # {a, b} -> _set_([a, b]): a set that iterates in the same order in every process
+        self.generic_visit(node)
+        items = ast.copy_location(ast.List(elts=node.elts, ctx=ast.Load()), node)
+        call = ast.Call(func=ast.Name("_set_", ast.Load()), args=[items], keywords=[])
+        return ast.copy_location(call, node)
+
+    def visit_SetComp(self, node: ast.SetComp) -> ast.AST:  # noqa: D102
+        self.generic_visit(node)
+        items = ast.copy_location(ast.ListComp(elt=node.elt, generators=node.generators), node)
+        call = ast.Call(func=ast.Name("_set_", ast.Load()), args=[items], keywords=[])
+        return ast.copy_location(call, node)
+
     def visit_FormattedValue(self, node: ast.FormattedValue) -> ast.AST:  # noqa: D102
         self.generic_visit(node)
         call = ast.Call(func=ast.Name("_fmt_", ast.Load()), args=[node.value], keywords=[])
@@ -515,6 +602,41 @@ def _first_validation_error(exc: ValidationError) -> tuple[str, int | None]:
     return f"{where}: {msg}", index if isinstance(index, int) else None
 
 
+def _declaration_literal(tree: ast.Module) -> tuple[Any, ast.expr, int]:
+    """The ``VARIABLES`` value, read with a bounded ``ast.literal_eval``.
+
+    Raises:
+        DeclarationError: ``VARIABLES`` is missing, too deep or large, or not a literal.
+    """
+    found = [s for s in tree.body if _assigns_variables(s)]
+    if not found:
+        raise DeclarationError(
+            "VARIABLES is missing; declare a top-level list of dicts with 'name' and 'direction'"
+        )
+    if len(found) > 1:
+        raise DeclarationError("VARIABLES is assigned twice; declare it exactly once", found[1].lineno)
+    stmt = found[0]
+    node = stmt.value
+    assert node is not None  # _assigns_variables checked it
+    depth, count = _nesting(node, MAX_LITERAL_DEPTH + 1)
+    if any(isinstance(n, ast.Set) for n in ast.walk(node)) and depth <= MAX_LITERAL_DEPTH:
+        raise DeclarationError("VARIABLES may not hold sets; use lists", stmt.lineno)
+    if depth > MAX_LITERAL_DEPTH or count > MAX_LITERAL_NODES:
+        raise DeclarationError(
+            f"VARIABLES is nested deeper than {MAX_LITERAL_DEPTH} levels or has more than "
+            f"{MAX_LITERAL_NODES} parts; declare a flat list of dicts",
+            stmt.lineno,
+        )
+    try:
+        value = ast.literal_eval(node)
+    except (ValueError, TypeError, SyntaxError, MemoryError, RecursionError):
+        raise DeclarationError(
+            "VARIABLES must be a literal list of dicts (no names, calls or comprehensions)",
+            stmt.lineno,
+        ) from None
+    return value, node, stmt.lineno
+
+
 def parse_declaration(tree: ast.Module) -> list[Variable]:
     """Read and validate the top-level ``VARIABLES`` literal.
 
@@ -525,31 +647,13 @@ def parse_declaration(tree: ast.Module) -> list[Variable]:
         The declared variables, in order.
 
     Raises:
-        DeclarationError: ``VARIABLES`` is missing, not a literal, or invalid.
+        DeclarationError: ``VARIABLES`` is missing, assigned twice, not a
+            literal, too deep or large, or invalid.
     """
-    node: ast.expr | None = None
-    line: int | None = None
-    for stmt in tree.body:
-        if isinstance(stmt, ast.Assign) and any(
-            isinstance(t, ast.Name) and t.id == "VARIABLES" for t in stmt.targets
-        ):
-            node, line = stmt.value, stmt.lineno
-        elif (
-            isinstance(stmt, ast.AnnAssign)
-            and isinstance(stmt.target, ast.Name)
-            and stmt.target.id == "VARIABLES"
-        ):
-            node, line = stmt.value, stmt.lineno
-    if node is None:
-        raise DeclarationError(
-            "VARIABLES is missing; declare a top-level list of dicts with 'name' and 'direction'"
-        )
-    try:
-        value = ast.literal_eval(node)
-    except (ValueError, TypeError, SyntaxError, MemoryError, RecursionError):
-        raise DeclarationError(
-            "VARIABLES must be a literal list of dicts (no names, calls or comprehensions)", line
-        ) from None
+    return _validate_declaration(*_declaration_literal(tree))
+
+
+def _validate_declaration(value: Any, node: ast.expr, line: int) -> list[Variable]:
     if not isinstance(value, (list, tuple)):
         raise DeclarationError("VARIABLES must be a list of dicts", line)
     try:
@@ -597,6 +701,10 @@ def _restricted_errors_to_exc(errors: list[str]) -> ProgramCompileError:
 def check_program(source: str, kind: Literal["progress", "reward"] = "progress") -> CheckedProgram:
     """Run every static check on ``source`` and compile it.
 
+    Whatever the input, the only exceptions are the :class:`ProgramError`
+    subclasses below: failures of the parser, RestrictedPython or ``compile``
+    on pathological text become :class:`ProgramCompileError`.
+
     Args:
         source: Program source (no markdown fences).
         kind: ``"progress"`` (needs ``VARIABLES``) or ``"reward"``.
@@ -605,23 +713,55 @@ def check_program(source: str, kind: Literal["progress", "reward"] = "progress")
         The checked program with its guarded code object.
 
     Raises:
-        ProgramCompileError: Syntax error or a RestrictedPython rejection.
-        ProgramPolicyError: A static rule of :class:`PolicyChecker` was broken.
+        ProgramCompileError: Syntax error, a RestrictedPython rejection, or a
+            program the checker's passes cannot handle.
+        ProgramPolicyError: A static rule of :class:`PolicyChecker` was broken,
+            or the source is too long or too deeply nested.
         DeclarationError: ``VARIABLES`` or the entry function is wrong.
     """
     if kind not in ("progress", "reward"):
         raise ProgramCompileError(f"unknown program kind {kind!r}; use 'progress' or 'reward'")
-    if len(source) > 100_000:
-        raise ProgramPolicyError("the program is longer than 100000 characters; shorten it")
+    if type(source) is not str:
+        raise ProgramCompileError(f"a program is a str, got {type(source).__name__}")
+    if len(source) > MAX_SOURCE_CHARS:
+        raise ProgramPolicyError(
+            f"the program is longer than {MAX_SOURCE_CHARS} characters; shorten it"
+        )
+    try:
+        return _check(source, kind)
+    except ProgramError:
+        raise
+    except (RecursionError, MemoryError, ValueError, TypeError, SyntaxError, AttributeError,
+            NotImplementedError, OverflowError, IndexError, KeyError) as exc:  # fmt: skip
+        raise ProgramCompileError(
+            f"the checker cannot handle this program ({type(exc).__name__}); "
+            "write simpler, less nested code"
+        ) from None
+
+
+def _check(source: str, kind: Literal["progress", "reward"]) -> CheckedProgram:
     try:
         tree = ast.parse(source, FILENAME)
     except SyntaxError as exc:
         raise ProgramCompileError(f"syntax error: {exc.msg}", exc.lineno) from None
     except (ValueError, MemoryError, RecursionError) as exc:
         raise ProgramCompileError(f"cannot parse the program: {type(exc).__name__}") from None
+    depth, _ = _nesting(tree, MAX_NESTING)
+    if depth > MAX_NESTING:
+        raise ProgramPolicyError(
+            f"the program is nested more than {MAX_NESTING} levels deep (a very long "
+            "expression or deeply nested blocks); split it into smaller steps"
+        )
     entry = "progress" if kind == "progress" else "reward"
-    PolicyChecker().check(tree, frozenset({"VARIABLES"}) if kind == "progress" else frozenset())
-    variables = parse_declaration(tree) if kind == "progress" else []
+    PolicyChecker().check(tree, kind)
+    constants: dict[str, Any] = {}
+    variables: list[Variable] = []
+    if kind == "progress":
+        value, node, line = _declaration_literal(tree)
+        variables = _validate_declaration(value, node, line)
+        constants["VARIABLES"] = value
+        # The value travels as data: the code object defines functions and nothing else.
+        tree.body = [s for s in tree.body if not _assigns_variables(s)]
     _check_entry(tree, entry)
     tree = _DropAnnotations().visit(tree)
     ast.fix_missing_locations(tree)
@@ -639,5 +779,7 @@ def check_program(source: str, kind: Literal["progress", "reward"] = "progress")
     try:
         code = compile(tree, FILENAME, "exec")
     except (SyntaxError, ValueError, RecursionError) as exc:
-        raise ProgramCompileError(f"cannot compile the program: {exc}") from None
-    return CheckedProgram(kind=kind, source=source, variables=variables, code=code, entry=entry)
+        raise ProgramCompileError(f"cannot compile the program: {type(exc).__name__}") from None
+    return CheckedProgram(
+        kind=kind, source=source, variables=variables, code=code, entry=entry, constants=constants
+    )

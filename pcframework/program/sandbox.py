@@ -17,8 +17,12 @@ Layers (see ``docs/security.md``):
 4. **Static rules and a tick budget** (see :mod:`pcframework.program.check`).
    The budget and guard signals derive from ``BaseException`` so no handler a
    program may write can catch them.
-5. **Strict output validation**: exact count, plain real numbers, finite.
+5. **Strict output validation**: exact count, plain real numbers, finite and
+   at most :data:`MAX_OUTPUT_MAGNITUDE` in size.
 6. **Short errors** with the program's own line number.
+7. **The same values in every process.** Sets a program builds iterate in
+   sorted order (:class:`OrderedSet`), never in hash order, which for strings
+   changes with each process's hash seed.
 
 Process isolation for first calls lives in :mod:`pcframework.program.worker`.
 """
@@ -26,6 +30,7 @@ Process isolation for first calls lives in :mod:`pcframework.program.worker`.
 from __future__ import annotations
 
 import builtins
+import copy
 import math
 from collections.abc import Callable, Mapping, Sequence
 from itertools import islice
@@ -51,7 +56,10 @@ __all__ = [
     "HANDLER_COST",
     "MAX_ELEMENTS",
     "MAX_INT_BITS",
+    "MAX_OUTPUT_MAGNITUDE",
     "Facade",
+    "OrderedFrozenSet",
+    "OrderedSet",
     "Program",
     "compile_program",
     "snapshot_state",
@@ -63,6 +71,10 @@ MAX_ELEMENTS = 1_000_000
 HANDLER_COST = 100
 #: Largest integer (in bits) a program may build.
 MAX_INT_BITS = 65_536
+#: Largest absolute value a program may return for a variable (or a reward). Far
+#: above any distance, count or angle a task needs, and far below where sums,
+#: squares and normalizations of progress values overflow a float.
+MAX_OUTPUT_MAGNITUDE = 1e6
 
 _ND = np.ndarray
 _NUMERIC_KINDS = frozenset("biuf")
@@ -100,6 +112,95 @@ class _BudgetExceeded(_Stop):
 
 class _Violation(_Stop):
     """The program tried something the guards forbid."""
+
+
+# --------------------------------------------------------------------------- ordered sets
+
+
+def _ordered(items: Any) -> list[Any]:
+    """``items`` in an order that is the same in every process (not hash order)."""
+    values = list(items)
+    try:
+        values.sort()
+    except TypeError:  # mixed types: order by type name, then by the value's repr
+        values.sort(key=lambda x: (type(x).__name__, repr(x)))
+    return values
+
+
+class _OrderedSetMixin:
+    """Iteration, ``pop`` and ``repr`` in sorted order; set algebra keeps the type."""
+
+    __slots__ = ()
+
+    def __iter__(self) -> Any:
+        return iter(_ordered(self._plain_iter()))  # type: ignore[attr-defined]
+
+    def __repr__(self) -> str:
+        items = ", ".join(repr(x) for x in self)
+        return "{" + items + "}" if items else f"{self._empty}()"  # type: ignore[attr-defined]
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        return (type(self), (list(self),))
+
+
+def _set_algebra(cls: type) -> None:
+    base = cls.__mro__[2]  # set or frozenset
+    for name in (
+        "__or__", "__ror__", "__and__", "__rand__", "__sub__", "__rsub__", "__xor__",
+        "__rxor__", "union", "intersection", "difference", "symmetric_difference", "copy",
+    ):  # fmt: skip
+        method = getattr(base, name)
+
+        def wrapped(self: Any, *args: Any, _m: Any = method) -> Any:
+            out = _m(self, *args)
+            return cls(out) if isinstance(out, (set, frozenset)) else out
+
+        wrapped.__name__ = name
+        setattr(cls, name, wrapped)
+
+
+class OrderedSet(_OrderedSetMixin, set):  # type: ignore[misc]
+    """The ``set`` of programs: iterates (and pops) in sorted order.
+
+    A set's hash order depends on the process's string hash seed, so a program
+    that iterated a plain set of strings could give different values in the
+    training and the evaluation processes for the same state.
+    """
+
+    __slots__ = ()
+    _empty = "set"
+    _plain_iter = set.__iter__
+
+    def pop(self) -> Any:
+        """Remove and return the smallest element (in :func:`_ordered` order)."""
+        if not self:
+            raise KeyError("pop from an empty set")
+        first = _ordered(set.__iter__(self))[0]
+        self.discard(first)
+        return first
+
+
+class OrderedFrozenSet(_OrderedSetMixin, frozenset):  # type: ignore[misc]
+    """The ``frozenset`` of programs: iterates in sorted order (see :class:`OrderedSet`)."""
+
+    __slots__ = ()
+    _empty = "frozenset"
+    _plain_iter = frozenset.__iter__
+
+
+_set_algebra(OrderedSet)
+_set_algebra(OrderedFrozenSet)
+_SET_TYPES = (set, frozenset, OrderedSet, OrderedFrozenSet)
+
+
+def _as_ordered(value: Any) -> Any:
+    """A plain set from an operator (``d.keys() | s``) becomes an :class:`OrderedSet`."""
+    t = type(value)
+    if t is set:
+        return OrderedSet(value)
+    if t is frozenset:
+        return OrderedFrozenSet(value)
+    return value
 
 
 # --------------------------------------------------------------------------- sizes
@@ -265,12 +366,20 @@ def _make_binop_guards() -> dict[str, Callable[[Any, Any], Any]]:
         "nonarray": "if type(a) is not ND and type(b) is not ND:\n        return a {op} b\n    ",
     }
     out: dict[str, Callable[[Any, Any], Any]] = {}
-    env = {"NUM": NUMBER_TYPES, "FLT": _FLOATISH, "ND": _ND, "check": _check_binop}
+    env = {
+        "NUM": NUMBER_TYPES,
+        "FLT": _FLOATISH,
+        "ND": _ND,
+        "check": _check_binop,
+        "ordered": _as_ordered,
+    }
     for name, (op, kind) in specs.items():
+        # set algebra on dict views (d.keys() | s) gives plain sets: order them
+        ret = f"ordered(a {op} b)" if op in ("|", "&", "-", "^") else f"a {op} b"
         src = (
             f"def {name}(a, b):\n    "
             + fast[kind].format(op=op)
-            + f"check({op!r}, a, b)\n    return a {op} b\n"
+            + f"check({op!r}, a, b)\n    return {ret}\n"
         )
         exec(compile(src, "<sandbox-guards>", "exec"), env)  # trusted, generated here
         out[name] = env[name]
@@ -663,6 +772,8 @@ _READ_ATTRS: dict[type, frozenset[str]] = {
     np.dtype: frozenset({"name", "kind", "itemsize"}),
     DType: frozenset({"name", "dtype"}),
 }
+_READ_ATTRS[OrderedSet] = _READ_ATTRS[set]
+_READ_ATTRS[OrderedFrozenSet] = _READ_ATTRS[frozenset]
 for _t in (int, float, bool, *_NP_SCALARS):
     _READ_ATTRS[_t] = _NUMBER_ATTRS
 # Built-in exception types whose ``.args`` a program may read (as a shared copy).
@@ -675,6 +786,7 @@ _MUTATING_ATTRS: dict[type, frozenset[str]] = {
     list: frozenset({"append", "insert", "pop", "remove", "sort", "reverse", "clear"}),
     set: frozenset({"add", "discard", "remove", "pop", "clear", "update"}),
 }
+_MUTATING_ATTRS[OrderedSet] = _MUTATING_ATTRS[set]
 _WRITABLE_TYPES = frozenset({dict, list, _ND})
 
 
@@ -821,9 +933,13 @@ def _snap(v: Any, t: type, ids: set[int]) -> Any:
 
 
 def _collect_ids(value: Any, ids: set[int], depth: int = 0) -> None:
-    """Add the ids of ``value`` and the containers inside it to ``ids``."""
+    """Add the ids of ``value`` and the containers inside it to ``ids``.
+
+    Top-level values are literals of bounded depth (``MAX_LITERAL_DEPTH`` in
+    :mod:`pcframework.program.check`), far under this walk's limit.
+    """
     t = type(value)
-    if t in (list, dict, set, tuple) and depth < 50:
+    if t in (list, dict, set, tuple, OrderedSet) and depth < 50:
         ids.add(id(value))
         items = value.values() if t is dict else value
         for item in items:
@@ -861,7 +977,7 @@ def _iter_unpack_sequence_(it: Any, spec: dict[str, Any], getiter: Any) -> Any:
 
 def _bounded(values: Any, what: str) -> Any:
     """Return ``values`` if sized and small, else a list of at most the cap."""
-    if type(values) in (list, tuple, str, dict, set, frozenset, range):
+    if type(values) in (list, tuple, str, dict, range, *_SET_TYPES):
         _check_len(len(values), what)
         return values
     if type(values) is _ND:
@@ -933,8 +1049,8 @@ class _Runtime:
                     raise _Violation(f"a helper returned {exc}") from None
                 keep.append(copy)
                 return copy
-            if t in (set, frozenset):
-                copy = frozenset(value)
+            if t in _SET_TYPES:
+                copy = OrderedFrozenSet(value)
                 keep.append(copy)
                 return copy
             raise _Violation(f"a helper returned a {t.__name__}, which programs may not hold")
@@ -1048,10 +1164,10 @@ class _Runtime:
             return tuple(sized(values, "tuple()"))
 
         def safe_set(values: Any = ()) -> set[Any]:
-            return set(sized(values, "set()"))
+            return OrderedSet(sized(values, "set()"))
 
         def safe_frozenset(values: Any = ()) -> frozenset[Any]:
-            return frozenset(sized(values, "frozenset()"))
+            return OrderedFrozenSet(sized(values, "frozenset()"))
 
         def safe_dict(*args: Any, **kwargs: Any) -> dict[Any, Any]:
             if args:
@@ -1141,6 +1257,7 @@ class _Runtime:
             "_apply_": _apply_,
             "_fmt_": _fmt_,
             "_print_": _NullPrint,
+            "_set_": OrderedSet,  # set displays and comprehensions (GuardInjector)
             "_type_": type,
             "_numbers_": NUMBER_TYPES,
             "_floats_": _FLOATISH,
@@ -1235,7 +1352,11 @@ def _validate(
             except OverflowError:
                 return _validate_slow(out, variables, entry, line)
             total = sum(result)
-            if total - total == 0.0:  # a finite sum means every value is finite
+            if (
+                total - total == 0.0  # a finite sum means every value is finite
+                and max(result) <= MAX_OUTPUT_MAGNITUDE
+                and min(result) >= -MAX_OUTPUT_MAGNITUDE
+            ):
                 return result
     return _validate_slow(out, variables, entry, line)
 
@@ -1276,7 +1397,14 @@ def _validate_slow(
             f = math.inf
         if not math.isfinite(f):
             raise ProgramOutputError(
-                f"value {i} ({label}) is {f}, not finite; guard divisions, logs, missing objects",
+                f"value {i} ({_short(label, 60)}) is {f}, not finite; "
+                "guard divisions, logs, missing objects",
+                line,
+            )
+        if abs(f) > MAX_OUTPUT_MAGNITUDE:
+            raise ProgramOutputError(
+                f"value {i} ({_short(label, 60)}) is {f:.3g}, beyond the allowed magnitude "
+                f"{MAX_OUTPUT_MAGNITUDE:.0e}; scale or clip it",
                 line,
             )
         result.append(f)
@@ -1320,8 +1448,10 @@ class Program:
         self._rt = _Runtime(tick_budget, helpers)
         self._entry_line: int | None = None
         env = self._rt.globals
+        # Top-level data (VARIABLES) as the checker read it, never as code.
+        env.update(copy.deepcopy(checked.constants))
         try:
-            exec(checked.code, env)  # guarded code: only literals and defs at top level
+            exec(checked.code, env)  # guarded code: function definitions only
         except _Stop as exc:
             raise _runtime_error(exc, {}) from None
         except Exception as exc:  # noqa: BLE001 - report any top-level failure as program error

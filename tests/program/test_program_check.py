@@ -92,10 +92,14 @@ def test_policy_errors_name_the_line(body, fragment):
 
 def test_top_level_code_is_rejected():
     err = rejected(DECL + "X = compute()\n" + FUNC, ProgramPolicyError)
-    assert err.line == 2 and "literal constants" in str(err)
+    assert err.line == 2 and "VARIABLES literal and function definitions only" in str(err)
     err = rejected(DECL + "for i in range(3):\n    pass\n" + FUNC, ProgramPolicyError)
     assert err.line == 2
-    assert compile_program(DECL + "GOAL = (5, 5)\n" + FUNC, {})({}) == (1.0,)
+    # literal constants besides VARIABLES are top-level code too (issue 13): nothing but
+    # the declaration and the function definitions, so nothing can survive between calls
+    err = rejected(DECL + "GOAL = (5, 5)\n" + FUNC, ProgramPolicyError)
+    assert err.line == 2
+    assert compile_program(DECL + '"""A docstring."""\n' + FUNC, {})({}) == (1.0,)
 
 
 @pytest.mark.parametrize(

@@ -41,8 +41,6 @@ VARIABLES = [
     {"name": "e", "direction": "increasing"},
 ]
 
-SCALE = 2.0
-
 def manhattan(p, q):
     return abs(p[0] - q[0]) + abs(p[1] - q[1])
 
@@ -70,7 +68,7 @@ def progress(state):
     acc = []
     i = 0
     while i < 5:
-        acc.append(i * SCALE)
+        acc.append(i * 2.0)
         i += 1
     acc.reverse()
     counts = {k: len(k) for k in dists}

@@ -192,16 +192,16 @@ CASES: list[tuple[str, str, str, str, type | None]] = [
         "mutation",
         HEADER
         + "CACHE = []\ndef progress(state):\n    CACHE.append(1)\n    return (float(len(CACHE)),)\n",
-        "run",
-        R,
+        "check",
+        P,
     ),
     (
         "mut-module-nested",
         "mutation",
         HEADER
         + "CFG = {'a': [1]}\ndef progress(state):\n    CFG['a'].append(1)\n    return (0.0,)\n",
-        "run",
-        R,
+        "check",
+        P,
     ),
     ("mut-variables", "mutation", "VARIABLES[0]['direction'] = 'decreasing'", "run", R),
     ("mut-default-list", "mutation", "def f(x, memo=[]):\n        return x", "check", P),
