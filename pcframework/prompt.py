@@ -19,6 +19,13 @@ Templates (see ``docs/prompts.md``): ``system.j2`` (system message),
 sections: ``intro``, ``task``, ``state``, ``library``, ``format``,
 ``guidelines``, ``notes``). Rendering uses ``StrictUndefined``: a misspelt
 variable is an error, not an empty string.
+
+Template folders are untrusted input (``docs/security.md``): templates render
+in Jinja's :class:`~jinja2.sandbox.ImmutableSandboxedEnvironment`, so a
+template can read the context but cannot reach Python internals
+(``lipsum.__globals__``, ``__class__``, ``__subclasses__``, ...) or modify the
+lists and dicts it is given; one that tries gets a one-line
+:class:`~pcframework.errors.PromptError` naming the template file.
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 import jinja2
+import jinja2.sandbox
 
 from pcframework.domain import Domain, Task
 from pcframework.errors import PromptError
@@ -97,8 +105,8 @@ def build_environment(
         user_dirs: User template folders.
 
     Returns:
-        An environment with ``StrictUndefined`` and the ``default/`` and
-        ``domain/`` prefixes.
+        A sandboxed, immutable environment with ``StrictUndefined`` and the
+        ``default/`` and ``domain/`` prefixes.
     """
     packaged = jinja2.FileSystemLoader(str(packaged_template_dir()))
     domain_dirs = [str(d) for d in (domain.prompt_dirs() if domain is not None else [])]
@@ -111,7 +119,7 @@ def build_environment(
             jinja2.PrefixLoader(prefixes),
         ]
     )
-    return jinja2.Environment(
+    return jinja2.sandbox.ImmutableSandboxedEnvironment(
         loader=loader,
         undefined=jinja2.StrictUndefined,
         autoescape=False,
@@ -201,9 +209,36 @@ def _render(env: jinja2.Environment, name: str, context: Mapping[str, Any]) -> s
     except jinja2.TemplateSyntaxError as exc:
         where = exc.filename or exc.name or name
         raise PromptError(f"template {where}:{exc.lineno}: {exc.message}") from None
+    except jinja2.sandbox.SecurityError as exc:
+        where = _template_file(exc) or name
+        raise PromptError(
+            f"template {where} tried an unsafe operation ({_one_line(exc)}); templates may "
+            "only read the values they are given"
+        ) from None
     except jinja2.UndefinedError as exc:
-        raise PromptError(f"template {name!r}: {exc.message}; fix the variable name") from None
+        raise PromptError(
+            f"template {name!r}: {_one_line(exc.message)}; fix the variable name"
+        ) from None
+    except RecursionError:
+        raise PromptError(f"template {name!r} recurses without end (extends or includes)") from None
     return _tidy(text)
+
+
+def _one_line(exc: BaseException | str | None) -> str:
+    text = " ".join(str(exc or "").split())
+    return text if len(text) <= 160 else text[:157] + "..."
+
+
+def _template_file(exc: BaseException) -> str | None:
+    """The template file a rendering error came from (Jinja puts it in the traceback)."""
+    tb = exc.__traceback__
+    found = None
+    while tb is not None:
+        filename = tb.tb_frame.f_code.co_filename
+        if filename.endswith((".j2", ".jinja", ".jinja2", ".txt", ".md")):
+            found = filename
+        tb = tb.tb_next
+    return found
 
 
 def _tidy(text: str) -> str:
