@@ -293,6 +293,8 @@ class _RewardCore:
                 info[EXTRINSIC_KEY] = e
                 info[BONUS_KEY] = b
         total = sum(bl)
+        if total - total != 0.0:  # a non-finite bonus (or a sum that overflowed)
+            raise self._non_finite(bl, infos)
         self.steps += self.n_envs
         self._log_bonus += total
         self._log_ext += sum(ext)
@@ -307,6 +309,24 @@ class _RewardCore:
         if self._win_n >= self.collapse_window:
             self._check_collapse()
         return [e + b for e, b in zip(ext, bl, strict=True)]
+
+    def _non_finite(self, bonuses: list[float], infos: Sequence[dict[str, Any]]) -> RewardError:
+        """The one-line error for a bonus that is not a finite number."""
+        import math
+
+        i = next((j for j, b in enumerate(bonuses) if not math.isfinite(b)), 0)
+        row = infos[i].get(PROGRESS_KEY) if i < len(infos) else None
+        shown = ""
+        if row is not None:
+            try:
+                shown = " at progress (" + ", ".join(f"{float(v):.6g}" for v in row) + ")"
+            except (TypeError, ValueError):
+                shown = ""
+        name = self.bonus.name or type(self.bonus).__name__
+        return RewardError(
+            f"bonus {name!r} is {bonuses[i]} for env {i}{shown[:160]}, not a finite number; "
+            "the progress values or the bonus parameters are out of range"
+        )
 
     def success_rate(self) -> float:
         """Success over the last 100 finished episodes (0 when none finished)."""
