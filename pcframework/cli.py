@@ -368,13 +368,19 @@ def eval_cmd(
 
     rd = RunDir.open(run_dir)
     cfg = load_config(rd.config_path)
-    sel = read_json(rd.path / "selection.json").get("selected")
+    selection = read_json(rd.path / "selection.json")
+    sel = selection.get("selected") if isinstance(selection, dict) else None
     if not sel:
         raise ConfigError(f"{run_dir} has no selected candidate to evaluate")
+    program_path = rd.inside("programs", f"{sel}.py")  # refuses an id that leaves the run
+    rd.job_dir(sel)
     t = get_task(cfg.task)
     from pcframework.pipeline import _payload, _reward_spec
 
-    source = (rd.programs / f"{sel}.py").read_text(encoding="utf-8")
+    try:
+        source = program_path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        raise ConfigError(f"{program_path} cannot be read") from None
     p = _payload(
         "eval",
         sel,

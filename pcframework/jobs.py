@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import json
 import os
-import pickle
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -191,7 +190,8 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
     from pcframework.reward.wrappers import RewardVecEnvWrapper
     from pcframework.runs import read_jsonl, write_json
     from pcframework.train.callbacks import SuccessTracker, steps_to_success
-    from pcframework.train.sb3 import algorithm_class, build_algorithm, build_vec_env
+    from pcframework.runs import read_tracker_state
+    from pcframework.train.sb3 import build_algorithm, build_vec_env, load_algorithm
 
     torch.set_num_threads(int(payload.get("torch_threads", 1)))
     t0 = time.perf_counter()
@@ -219,11 +219,20 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
     ckpt = out / "checkpoint"
     metrics = out / "metrics.jsonl"
     tracker_state: dict[str, Any] = {}
-    algo_cls = algorithm_class(payload["algo"])
     if (ckpt / "model.zip").is_file():
-        model = algo_cls.load(ckpt / "model.zip", env=venv, device=payload.get("device", "cpu"))
+        model = load_algorithm(
+            payload["algo"],
+            ckpt / "model.zip",
+            policy=payload["policy"],
+            observation_space=venv.observation_space,
+            action_space=venv.action_space,
+            hyperparams=dict(payload.get("hyperparams") or {}),
+            env=venv,
+            device=payload.get("device", "cpu"),
+            tensorboard_log=out / "tb",
+        )
         venv.load(ckpt / "reward_state.npz")
-        tracker_state = pickle.loads((ckpt / "tracker.pkl").read_bytes())
+        tracker_state = read_tracker_state(ckpt / "tracker.json")
         _truncate_curve(metrics, int(model.num_timesteps))
     else:
         model = build_algorithm(
@@ -272,7 +281,7 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
             "episodes": tracker.episodes,
             "successes": tracker.successes,
         }
-        (tmp / "tracker.pkl").write_bytes(pickle.dumps(state))
+        write_json(tmp / "tracker.json", state)
         (tmp / "steps.txt").write_text(str(model.num_timesteps))
         if ckpt.exists():
             old = out / "checkpoint.old"
@@ -328,19 +337,31 @@ def _evaluate(payload: dict[str, Any]) -> dict[str, Any]:
 
     from pcframework.runs import write_json
     from pcframework.train.evaluate import evaluate_policy_success
-    from pcframework.train.sb3 import algorithm_class
+    from pcframework.train.sb3 import load_algorithm
 
     torch.set_num_threads(int(payload.get("torch_threads", 1)))
     out = Path(payload["out_dir"])
     program = _compile(payload)
     make = job_env_factory(payload, program, for_eval=True)
     load_env = None
+    probe = make()  # the spaces the model must fit
+    spaces = (probe.observation_space, probe.action_space)
+    probe.close()
     if (payload.get("hyperparams") or {}).get("replay_buffer_class"):
         # SB3 rebuilds a HerReplayBuffer on load and needs an env for it (goal spaces)
         from stable_baselines3.common.vec_env import DummyVecEnv
 
         load_env = DummyVecEnv([make])
-    model = algorithm_class(payload["algo"]).load(out / "model.zip", env=load_env, device="cpu")
+    model = load_algorithm(
+        payload["algo"],
+        out / "model.zip",
+        policy=payload["policy"],
+        observation_space=spaces[0],
+        action_space=spaces[1],
+        hyperparams=dict(payload.get("hyperparams") or {}),
+        env=load_env,
+        device="cpu",
+    )
     deterministic = bool(payload.get("deterministic", False))
     result = evaluate_policy_success(
         lambda obs: model.predict(obs, deterministic=deterministic)[0],

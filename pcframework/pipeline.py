@@ -564,11 +564,16 @@ def ask_for_programs(
     return cands, ledger
 
 
-def _read_candidates(rd: RunDir, summary: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def _read_candidates(rd: RunDir, summary: Any) -> list[dict[str, Any]]:
+    if not isinstance(summary, list) or not all(
+        isinstance(item, dict) and type(item.get("id")) is str and type(item.get("status")) is str
+        for item in summary
+    ):
+        raise RunDirError(f"{rd.state_path}: 'synthesis' is not a list of candidates with ids")
     out = []
     for item in summary:
         c = dict(item)
-        path = rd.programs / f"{c['id']}.py"
+        path = rd.inside("programs", f"{c['id']}.py")
         c["source"] = path.read_text(encoding="utf-8") if path.is_file() else None
         out.append(c)
     return out

@@ -10,14 +10,21 @@ import math
 from pathlib import Path
 from typing import Any
 
-from pcframework.runs import read_json, read_jsonl, write_json, write_text
+from pcframework.errors import RunDirError
+from pcframework.runs import inside, read_json, read_jsonl, write_json, write_text
 from pcframework.train.callbacks import steps_to_success
 
 __all__ = ["build_report", "render_markdown", "write_plots", "write_report"]
 
 
 def _maybe(path: Path) -> Any:
-    return read_json(path) if path.is_file() else None
+    """A JSON object file of the run, or ``None`` when it is absent."""
+    if not path.is_file():
+        return None
+    data = read_json(path)
+    if not isinstance(data, dict):
+        raise RunDirError(f"{path} is not a JSON object")
+    return data
 
 
 def _curve(job_dir: Path) -> list[dict[str, Any]]:
@@ -53,12 +60,15 @@ def build_report(run_dir: str | Path) -> dict[str, Any]:
     config = tomllib.loads((run / "config.toml").read_text(encoding="utf-8"))
     candidates = []
     env_total = 0
-    for item in state.get("synthesis", []):
-        job = run / "candidates" / item["id"]
+    synthesis = state.get("synthesis", []) if isinstance(state, dict) else []
+    if not isinstance(synthesis, list) or not all(isinstance(i, dict) for i in synthesis):
+        raise RunDirError(f"{run / 'state.json'}: 'synthesis' is not a list of candidates")
+    for item in synthesis:
+        job = inside(run, "candidates", item.get("id"))
         result = _maybe(job / "result.json") or {}
         steps = int(result.get("env_steps", 0) or 0)
         env_total += steps
-        status = item["status"]
+        status = item.get("status")
         if status == "ok" and item.get("duplicate_of"):
             status = "duplicate"
         elif status == "ok":
@@ -79,7 +89,7 @@ def build_report(run_dir: str | Path) -> dict[str, Any]:
         )
     baselines = []
     for name in config.get("baselines", []):
-        job = run / "baselines" / name
+        job = inside(run, "baselines", name)
         result = _maybe(job / "result.json") or {}
         ev = evals.get(f"baseline-{name}") or {}
         steps = int(result.get("env_steps", 0) or 0)
@@ -100,6 +110,8 @@ def build_report(run_dir: str | Path) -> dict[str, Any]:
             }
         )
     sel_id = selection.get("selected")
+    if sel_id is not None and type(sel_id) is not str:
+        raise RunDirError(f"{run / 'selection.json'}: 'selected' is not a candidate id")
     selected = None
     if sel_id:
         ev = evals.get(sel_id) or {}
@@ -270,14 +282,14 @@ def write_plots(run_dir: str | Path) -> list[Path]:
 
     selection = _maybe(run / "selection.json") or {}
     sel = selection.get("selected")
-    counts_file = run / "candidates" / str(sel) / "reward_state.npz" if sel else None
+    counts_file = inside(run, "candidates", sel, "reward_state.npz") if sel else None
     if counts_file is not None and counts_file.is_file():
         path = _plot_bin_visits(counts_file, out / "bin_visits.png", str(sel), plt)
         if path is not None:
             written.append(path)
-    ev = _maybe(run / "candidates" / str(sel) / "eval.json") if sel else None
+    ev = _maybe(inside(run, "candidates", sel, "eval.json")) if sel else None
     if ev and ev.get("traces"):
-        path = _plot_traces(ev["traces"], run / "programs" / f"{sel}.json", out, str(sel), plt)
+        path = _plot_traces(ev["traces"], inside(run, "programs", f"{sel}.json"), out, sel, plt)
         if path is not None:
             written.append(path)
     return written

@@ -15,6 +15,13 @@ Layout (DESIGN.md)::
 
 Every file is written atomically (temp file, then rename), so an interrupted
 run never leaves a half-written JSON file behind.
+
+A run directory may come from elsewhere (``docs/security.md``): nothing in it
+is unpickled (checkpoint state is JSON, models load through
+:func:`pcframework.train.sb3.load_algorithm`), and every path built from a
+value read out of it (candidate ids in ``state.json``, the selected id in
+``selection.json``, baseline names) goes through :func:`inside`, which refuses
+one that leaves the directory.
 """
 
 from __future__ import annotations
@@ -27,7 +34,15 @@ from typing import Any
 
 from pcframework.errors import RunDirError
 
-__all__ = ["RunDir", "read_json", "read_jsonl", "write_json", "write_text"]
+__all__ = [
+    "RunDir",
+    "inside",
+    "read_json",
+    "read_jsonl",
+    "read_tracker_state",
+    "write_json",
+    "write_text",
+]
 
 
 def write_text(path: Path, text: str) -> None:
@@ -81,6 +96,55 @@ def read_jsonl(path: Path) -> list[dict[str, Any]]:
         except json.JSONDecodeError:
             continue
     return out
+
+
+def inside(root: str | Path, *parts: Any) -> Path:
+    """``root / parts``, refused unless it stays inside ``root``.
+
+    For every path built from a value read out of a run directory (an id in
+    ``state.json``, ``selection.json``, ...): an absolute path, ``..``, a
+    symlink that leads out, or a value that is not a plain string is refused.
+
+    Args:
+        root: The directory the path must stay in.
+        *parts: Path parts; each must be a non-empty string.
+
+    Returns:
+        The joined path (not resolved).
+
+    Raises:
+        RunDirError: A part is not a string, or the path leaves ``root``.
+    """
+    root = Path(root)
+    for part in parts:
+        if type(part) is not str or not part or "\x00" in part:
+            raise RunDirError(f"{root}: {str(part)[:60]!r} is not a valid name in a run directory")
+    path = root.joinpath(*parts)
+    try:
+        path.resolve().relative_to(root.resolve())
+    except (ValueError, OSError, RuntimeError):
+        shown = "/".join(parts)[:120]
+        raise RunDirError(f"{root}: the path {shown!r} leaves the run directory; refused") from None
+    return path
+
+
+def read_tracker_state(path: Path) -> dict[str, Any]:
+    """Read a checkpoint's success-tracker state (JSON: window, episodes, successes).
+
+    Raises:
+        RunDirError: The file is missing, not JSON, or not of that shape.
+    """
+    data = read_json(path)
+    window = data.get("window") if isinstance(data, dict) else None
+    if (
+        not isinstance(window, list)
+        or len(window) > 1_000_000
+        or not all(type(v) in (int, float, bool) for v in window)
+        or type(data.get("episodes")) is not int
+        or type(data.get("successes")) is not int
+    ):
+        raise RunDirError(f"{path} is not a tracker state (window, episodes, successes)")
+    return {"window": window, "episodes": data["episodes"], "successes": data["successes"]}
 
 
 class RunDir:
@@ -148,16 +212,23 @@ class RunDir:
 
     def job_dir(self, job_id: str) -> Path:
         """Folder of a training job: ``candidates/<id>`` or ``baselines/<name>``."""
-        if job_id.startswith("baseline-"):
-            return self.path / "baselines" / job_id.removeprefix("baseline-")
-        return self.path / "candidates" / job_id
+        if type(job_id) is str and job_id.startswith("baseline-"):
+            return inside(self.path, "baselines", job_id.removeprefix("baseline-"))
+        return inside(self.path, "candidates", job_id)
+
+    def inside(self, *parts: Any) -> Path:
+        """A path in this run directory (see :func:`inside`)."""
+        return inside(self.path, *parts)
 
     # -- stage bookkeeping -------------------------------------------------
     def state(self) -> dict[str, Any]:
         """Stages recorded as done so far."""
         if not self.state_path.is_file():
             return {}
-        return read_json(self.state_path)
+        data = read_json(self.state_path)
+        if not isinstance(data, dict):
+            raise RunDirError(f"{self.state_path} is not a JSON object")
+        return data
 
     def mark(self, stage: str, value: Any = True) -> None:
         """Record ``stage`` as done (with an optional value)."""

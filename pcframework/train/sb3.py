@@ -14,13 +14,14 @@ import gymnasium as gym
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecMonitor
 
-from pcframework.errors import ConfigError
+from pcframework.errors import ConfigError, RunDirError
 
 __all__ = [
     "ALGORITHMS",
     "algorithm_class",
     "build_algorithm",
     "build_vec_env",
+    "load_algorithm",
     "resolve_hyperparams",
 ]
 
@@ -63,7 +64,7 @@ def resolve_hyperparams(hyperparams: dict[str, Any]) -> dict[str, Any]:
 
         classes = {"HerReplayBuffer": HerReplayBuffer}
         cls = classes.get(rb) or getattr(buffers, rb, None)
-        if cls is None:
+        if not (isinstance(cls, type) and issubclass(cls, buffers.BaseBuffer)):
             raise ConfigError(f"unknown replay_buffer_class {rb!r}; use 'HerReplayBuffer'")
         out["replay_buffer_class"] = cls
     pk = out.get("policy_kwargs")
@@ -71,7 +72,10 @@ def resolve_hyperparams(hyperparams: dict[str, Any]) -> dict[str, Any]:
         import torch.nn as nn
 
         pk = dict(pk)
-        pk["activation_fn"] = getattr(nn, pk["activation_fn"])
+        fn = getattr(nn, pk["activation_fn"], None)
+        if not (isinstance(fn, type) and issubclass(fn, nn.Module)):
+            raise ConfigError(f"unknown activation_fn {pk['activation_fn']!r}; use e.g. 'ReLU'")
+        pk["activation_fn"] = fn
         out["policy_kwargs"] = pk
     return out
 
@@ -111,15 +115,208 @@ def build_algorithm(
     """
     cls = algorithm_class(algo)
     params = resolve_hyperparams(hyperparams)
-    tb = None
-    if tensorboard_log is not None:
-        try:
-            import tensorboard  # noqa: F401
-
-            tb = str(tensorboard_log)
-        except ImportError:
-            tb = None
+    tb = _tensorboard_dir(tensorboard_log)
     try:
         return cls(policy, venv, seed=seed, verbose=0, device=device, tensorboard_log=tb, **params)
     except TypeError as exc:
         raise ConfigError(f"{algo} rejected a hyperparameter: {exc}") from None
+
+
+def _tensorboard_dir(path: Path | None) -> str | None:
+    """``path`` as SB3's ``tensorboard_log`` when TensorBoard is installed, else ``None``."""
+    if path is None:
+        return None
+    try:
+        import tensorboard  # noqa: F401
+    except ImportError:
+        return None
+    return str(path)
+
+
+#: Saved entries that are runtime state, rebuilt by SB3 itself on load or before training.
+_RUNTIME_STATE = frozenset(
+    {
+        "_last_obs",
+        "_last_original_obs",
+        "_last_episode_starts",
+        "ep_info_buffer",
+        "ep_success_buffer",
+        "exploration_schedule",  # DQN rebuilds it from exploration_* in _setup_model
+    }
+)
+#: Counters and flags SB3 saves next to the constructor arguments (plain JSON).
+_PLAIN_STATE = frozenset(
+    {
+        "_current_progress_remaining", "_episode_num", "_n_calls", "_n_updates",
+        "_num_timesteps_at_start", "_stats_window_size", "_total_timesteps", "action_noise",
+        "actor_batch_norm_stats", "actor_batch_norm_stats_target", "batch_norm_stats",
+        "batch_norm_stats_target", "critic_batch_norm_stats", "critic_batch_norm_stats_target",
+        "exploration_rate", "n_envs", "num_timesteps", "policy_delay", "sde_sample_freq",
+        "start_time", "target_noise_clip", "target_policy_noise", "use_sde", "use_sde_at_warmup",
+    }
+)  # fmt: skip
+#: Entries a model file may not set (SB3 would build an env from a saved "env" id).
+_NOT_FROM_FILE = frozenset({"env", "policy", "device", "_init_setup_model", "replay_buffer"})
+_MAX_DATA_BYTES = 16 * 2**20
+
+
+def _reference_attributes(
+    cls: type[BaseAlgorithm], policy_class: type, params: dict[str, Any]
+) -> dict[str, Any]:
+    """The attributes the constructor sets from ``params`` (no env, no model set up)."""
+    import inspect
+
+    accepted = inspect.signature(cls.__init__).parameters
+    kwargs = {k: v for k, v in params.items() if k in accepted}
+    try:
+        ref = cls(policy=policy_class, env=None, device="cpu", _init_setup_model=False, **kwargs)
+    except (TypeError, ValueError, AssertionError) as exc:
+        raise ConfigError(f"{cls.__name__} rejected a hyperparameter: {exc}") from None
+    return dict(vars(ref))
+
+
+def _plain_json(value: Any, depth: int = 0) -> bool:
+    if value is None or type(value) in (bool, int, float, str):
+        return True
+    if depth > 4:
+        return False
+    if type(value) is list:
+        return len(value) <= 10_000 and all(_plain_json(v, depth + 1) for v in value)
+    return False
+_MAX_ZIP_BYTES = 2 * 2**30
+
+
+def load_algorithm(
+    algo: str,
+    path: str | Path,
+    *,
+    policy: str,
+    observation_space: gym.Space,
+    action_space: gym.Space,
+    hyperparams: dict[str, Any] | None = None,
+    env: VecEnv | None = None,
+    device: str = "cpu",
+    tensorboard_log: Path | None = None,
+) -> BaseAlgorithm:
+    """Load an SB3 model zip without unpickling anything from it.
+
+    An SB3 zip stores its parameters as JSON in ``data``, except for objects
+    (classes, spaces, schedules) that it cloudpickles into entries marked
+    ``":serialized:"``; unpickling one runs whatever code it names. Here every
+    such entry is supplied instead from what the framework knows: the policy
+    class from ``policy``, the spaces from the env, schedules, buffer classes
+    and other constructor arguments from ``hyperparams`` (or the algorithm's
+    defaults), and runtime state (last observation, episode buffers) as empty.
+    Every constructor argument (``n_steps``, ``buffer_size``, ``policy_kwargs``,
+    ...) comes from the configuration, whatever the file says, so a file cannot
+    ask for unbounded memory; the counters SB3 keeps (``num_timesteps``, ...)
+    must be plain JSON. Tensors (``*.pth``) are checked to load with
+    ``torch.load(weights_only=True)``. Any other entry is refused.
+
+    Args:
+        algo: Algorithm name (``PPO``, ``DQN``, ...).
+        path: The model zip.
+        policy: The policy name the model was trained with (``MlpPolicy``, ...).
+        observation_space: The env's observation space.
+        action_space: The env's action space.
+        hyperparams: The hyperparameters the model was built with (config values).
+        env: The vectorized env to attach (``None`` for prediction only).
+        device: Torch device.
+        tensorboard_log: Where the model logs to TensorBoard from now on.
+
+    Returns:
+        The loaded model.
+
+    Raises:
+        RunDirError: The file is missing, not an SB3 zip, or holds an entry
+            that cannot be loaded without unpickling it.
+        ConfigError: Unknown algorithm or policy.
+    """
+    import inspect
+    import json
+    import zipfile
+
+    import torch
+
+    cls = algorithm_class(algo)
+    path = Path(path)
+    aliases = getattr(cls, "policy_aliases", {})
+    if policy not in aliases:
+        raise ConfigError(f"unknown policy {policy!r} for {algo}; use one of {', '.join(aliases)}")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            infos = archive.infolist()
+            if sum(i.file_size for i in infos) > _MAX_ZIP_BYTES:
+                raise RunDirError(f"{path} unpacks to more than 2 GiB; not loaded")
+            names = [i.filename for i in infos]
+            if "data" not in names:
+                raise RunDirError(f"{path} is not an SB3 model (no 'data' entry)")
+            if archive.getinfo("data").file_size > _MAX_DATA_BYTES:
+                raise RunDirError(f"{path}: its 'data' entry is larger than 16 MiB; not loaded")
+            data = json.loads(archive.read("data"))
+            for name in names:
+                if name.endswith(".pth"):
+                    with archive.open(name) as fh:
+                        torch.load(fh, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise RunDirError(f"model file {path} not found") from None
+    except (zipfile.BadZipFile, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise RunDirError(f"{path} is not a valid SB3 model zip ({type(exc).__name__})") from None
+    except RunDirError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - torch refuses a pickle that is not plain tensors
+        first = " ".join(str(exc).split())[:120]
+        raise RunDirError(
+            f"{path} holds tensors that do not load safely (weights only): {first}"
+        ) from None
+    if not isinstance(data, dict):
+        raise RunDirError(f"{path}: its 'data' entry is not a JSON object")
+    params = resolve_hyperparams(dict(hyperparams or {}))
+    signature = inspect.signature(cls.__init__).parameters
+    known: dict[str, Any] = {
+        "policy_class": aliases[policy],
+        "observation_space": observation_space,
+        "action_space": action_space,
+        "tensorboard_log": _tensorboard_dir(tensorboard_log),
+        "verbose": 0,
+    }
+    custom: dict[str, Any] = {}
+    reference: dict[str, Any] | None = None
+    for key, value in data.items():
+        serialized = isinstance(value, dict) and ":serialized:" in value
+        if key in known:
+            custom[key] = known[key]
+        elif key in _NOT_FROM_FILE:
+            raise RunDirError(f"{path}: its entry {key!r} is not accepted in a model file")
+        elif key == "seed":
+            if value is not None and type(value) is not int:
+                raise RunDirError(f"{path}: its entry 'seed' is not an integer")
+        elif key in signature:
+            # Constructor arguments come from the run's configuration, never from the file
+            # (a file's n_steps or buffer_size could ask for any amount of memory), as the
+            # constructor stores them.
+            if reference is None:
+                reference = _reference_attributes(cls, aliases[policy], params)
+            if key not in reference:
+                raise RunDirError(f"{path}: cannot rebuild its entry {key!r} without unpickling it")
+            custom[key] = reference[key]
+        elif key in _RUNTIME_STATE:
+            custom[key] = None
+        elif key == "lr_schedule":
+            from stable_baselines3.common.utils import get_schedule_fn
+
+            rate = params.get("learning_rate", signature["learning_rate"].default)
+            custom[key] = get_schedule_fn(rate)  # _setup_model sets it again from learning_rate
+        elif key in _PLAIN_STATE and not serialized:
+            if not _plain_json(value):
+                raise RunDirError(f"{path}: its entry {key!r} is not plain data")
+        else:
+            raise RunDirError(
+                f"{path}: its entry {key!r} is not one pcframework can load without unpickling "
+                "it; not loaded (only models written by pcframework load)"
+            )
+    try:
+        return cls.load(path, env=env, device=device, custom_objects=custom)
+    except (KeyError, ValueError, RuntimeError, TypeError, AssertionError) as exc:
+        first = " ".join(str(exc).split())[:160]
+        raise RunDirError(f"{path} does not fit this run's algorithm or env: {first}") from None
