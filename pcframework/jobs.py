@@ -188,9 +188,8 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
     from pcframework.program.schema import Variable
     from pcframework.reward import build_reward_stage
     from pcframework.reward.wrappers import RewardVecEnvWrapper
-    from pcframework.runs import read_jsonl, write_json
+    from pcframework.runs import read_jsonl, read_tracker_state, write_json
     from pcframework.train.callbacks import SuccessTracker, steps_to_success
-    from pcframework.runs import read_tracker_state
     from pcframework.train.sb3 import build_algorithm, build_vec_env, load_algorithm
 
     torch.set_num_threads(int(payload.get("torch_threads", 1)))

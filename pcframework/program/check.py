@@ -614,7 +614,9 @@ def _declaration_literal(tree: ast.Module) -> tuple[Any, ast.expr, int]:
             "VARIABLES is missing; declare a top-level list of dicts with 'name' and 'direction'"
         )
     if len(found) > 1:
-        raise DeclarationError("VARIABLES is assigned twice; declare it exactly once", found[1].lineno)
+        raise DeclarationError(
+            "VARIABLES is assigned twice; declare it exactly once", found[1].lineno
+        )
     stmt = found[0]
     node = stmt.value
     assert node is not None  # _assigns_variables checked it

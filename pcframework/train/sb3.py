@@ -183,6 +183,8 @@ def _plain_json(value: Any, depth: int = 0) -> bool:
     if type(value) is list:
         return len(value) <= 10_000 and all(_plain_json(v, depth + 1) for v in value)
     return False
+
+
 _MAX_ZIP_BYTES = 2 * 2**30
 
 
