@@ -82,6 +82,8 @@ def read_json(path: Path) -> Any:
         raise RunDirError(f"{path} not found") from None
     except json.JSONDecodeError as exc:
         raise RunDirError(f"{path} is not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    except (UnicodeDecodeError, RecursionError):
+        raise RunDirError(f"{path} is not valid JSON (not UTF-8 text, or nested too deeply)") from None
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
@@ -90,11 +92,13 @@ def read_jsonl(path: Path) -> list[dict[str, Any]]:
     if not path.is_file():
         return []
     out = []
-    for line in path.read_text(encoding="utf-8").splitlines():
+    for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
         try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
+            item = json.loads(line)
+        except (json.JSONDecodeError, RecursionError):
             continue
+        if isinstance(item, dict):  # anything else is not a record (a foreign run's junk)
+            out.append(item)
     return out
 
 
