@@ -83,7 +83,7 @@ def read_json(path: Path) -> Any:
     except json.JSONDecodeError as exc:
         raise RunDirError(f"{path} is not valid JSON ({exc.msg} at line {exc.lineno})") from None
     except (UnicodeDecodeError, RecursionError):
-        raise RunDirError(f"{path} is not valid JSON (not UTF-8 text, or nested too deeply)") from None
+        raise RunDirError(f"{path} is not valid JSON (not UTF-8, or nested too deeply)") from None
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:

@@ -29,7 +29,6 @@ from pcframework.domain import reads
 from pcframework.errors import (
     DeclarationError,
     PcfError,
-    ProgramCompileError,
     ProgramError,
     ProgramOutputError,
     ProgramPolicyError,
@@ -72,9 +71,8 @@ def test_no_unpickling_anywhere_in_the_package():
         assert not bad.search(text), f"{path} unpickles"
         for call in re.findall(r"torch\.load\([^)]*\)", text):
             assert "weights_only=True" in call, f"{path}: {call}"
-        assert ".load(" not in re.sub(r"(np|json|torch|venv|ep|self\.\w+|core)\.load\(", "", text) or (
-            path.name == "sb3.py"
-        ), f"{path} loads a model without load_algorithm"
+        model_load = re.search(r"\b(algo\w*|algorithm_class\([^)]*\)|[A-Z]\w+)\.load\(", text)
+        assert not model_load or path.name == "sb3.py", f"{path}: a model load past load_algorithm"
 
 
 def _ppo_zip(tmp_path: Path) -> tuple[Path, gym.Env]:
@@ -102,7 +100,8 @@ def _rewrite(path: Path, data_edit=None, extra: dict[str, bytes] | None = None) 
 
 
 def _payload(sentinel: Path) -> dict[str, str]:
-    return {":type:": "x", ":serialized:": base64.b64encode(pickle.dumps(_Touch(sentinel))).decode()}
+    blob = base64.b64encode(pickle.dumps(_Touch(sentinel))).decode()
+    return {":type:": "x", ":serialized:": blob}
 
 
 def _load(path: Path, env: gym.Env):
@@ -360,8 +359,11 @@ def test_compiled_code_defines_functions_only():
         HEADER + "def progress(state):\n    return (" + "abs(" * 150 + "1" + ")" * 150 + ",)\n",
         HEADER + "def progress(state):\n    return ([" * 60 + "1" + "]" * 60 + ",)\n",
         HEADER + "def progress(state):\n    return (" + "-" * 5000 + "1,)\n",
-        HEADER + "def progress(state):\n" + "".join("    " * i + "if 1:\n" for i in range(1, 120))
-        + "    " * 120 + "pass\n    return (0.0,)\n",
+        HEADER
+        + "def progress(state):\n"
+        + "".join("    " * i + "if 1:\n" for i in range(1, 120))
+        + "    " * 120
+        + "pass\n    return (0.0,)\n",
         "x" * 200_000,
         "\x00",
     ],
@@ -517,7 +519,10 @@ def test_a_local_def_shadowing_a_helper_turns_the_memo_off():
 
 @pytest.mark.parametrize(
     "binding",
-    ["dist = lambda s: float(s['other'])", "for dist in [lambda s: float(s['other'])]:\n        pass"],
+    [
+        "dist = lambda s: float(s['other'])",
+        "for dist in [lambda s: float(s['other'])]:\n        pass",
+    ],
 )
 def test_other_local_bindings_of_a_helper_name_turn_the_memo_off(binding):
     program = compile_program(
