@@ -136,10 +136,12 @@ def job_env_factory(payload: dict[str, Any], program: Any, *, for_eval: bool = F
         for_eval: Unused switch kept for symmetry (evaluation uses the same stack).
 
     Returns:
-        A zero-argument callable building the env; its ``progress_of`` attribute
+        A zero-argument callable building the env (outermost,
+        :class:`~pcframework.train.actions.ActionCast`); its ``progress_of`` attribute
         is the shared :class:`ProgressOf` (``None`` without a program).
     """
     from pcframework.reward.wrappers import ProgressInfoWrapper
+    from pcframework.train.actions import ActionCast
 
     domain = payload["domain"]
     task = payload["task"]
@@ -153,7 +155,7 @@ def job_env_factory(payload: dict[str, Any], program: Any, *, for_eval: bool = F
         env = domain.make_env(task)
         if progress_of is not None:
             env = ProgressInfoWrapper(env, progress_of=progress_of)
-        return domain.policy_wrapper(env, task)
+        return ActionCast(domain.policy_wrapper(env, task))  # SB3's numpy actions -> the space's
 
     make.progress_of = progress_of  # type: ignore[attr-defined]
     return make

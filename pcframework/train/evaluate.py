@@ -12,6 +12,7 @@ from dataclasses import asdict, dataclass, field
 import gymnasium as gym
 import numpy as np
 
+from pcframework.train.actions import to_env_action
 from pcframework.train.callbacks import episode_success
 
 __all__ = ["EvalResult", "eval_seeds", "evaluate_policy_success", "training_seed"]
@@ -70,7 +71,8 @@ def evaluate_policy_success(
     """Run ``episodes`` episodes per seed and measure task success.
 
     Args:
-        predict: ``obs -> action``.
+        predict: ``obs -> action``; the action is converted to what the env's action
+            space expects (:func:`~pcframework.train.actions.to_env_action`).
         make_env: Factory of the evaluation env (policy observation wrapper applied).
         seeds: One env seed per evaluation seed; episode ``j`` of seed ``s``
             resets with seed ``s * 1000 + j``.
@@ -84,6 +86,7 @@ def evaluate_policy_success(
         Per-seed success rates with mean and spread.
     """
     env = make_env()
+    space = env.action_space
     per_seed: list[float] = []
     lengths: list[int] = []
     traces: list[list[list[float]]] = []
@@ -99,7 +102,7 @@ def evaluate_policy_success(
                 done = False
                 steps = 0
                 while not done and steps < max_steps:
-                    action = predict(obs)
+                    action = to_env_action(predict(obs), space)
                     obs, _, terminated, truncated, info = env.step(action)
                     done = bool(terminated or truncated)
                     steps += 1
