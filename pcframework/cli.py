@@ -16,7 +16,73 @@ import typer
 
 from pcframework.errors import ConfigError, PcfError, ProgramError
 
+try:  # typer >= 0.20 vendors click as typer._click; older ones use click itself
+    from typer._click import exceptions as _click_exc
+except ImportError:  # pragma: no cover - depends on the installed typer
+    from click import exceptions as _click_exc  # type: ignore[no-redef]
+from typer.core import TyperGroup
+
+
+def _usage_line(exc: Exception) -> str:
+    """One line for a command-line mistake, with "did you mean" where a name is close."""
+    import difflib
+
+    ctx = getattr(exc, "ctx", None)
+    where = f"'{ctx.command_path}'" if ctx is not None else "'pcf'"
+    if isinstance(exc, _click_exc.NoSuchOption):
+        options = []
+        if ctx is not None:
+            for param in ctx.command.params:
+                options += [o for o in getattr(param, "opts", []) if o.startswith("--")]
+        close = difflib.get_close_matches(exc.option_name, options, n=1, cutoff=0.6)
+        hint = f"; did you mean {close[0]}?" if close else f"; see {where[:-1]} --help'"
+        return f"{where[1:-1]}: no such option {exc.option_name}{hint}"
+    text = " ".join(exc.format_message().split()) if hasattr(exc, "format_message") else str(exc)
+    return f"{where[1:-1]}: {text}"
+
+
+class _PcfGroup(TyperGroup):
+    """The ``pcf`` group: every user error is one line on stderr with exit code 2.
+
+    Command-line mistakes (unknown or misspelt option, missing argument, bad
+    value: click's ``UsageError`` family) and :class:`~pcframework.errors.PcfError`
+    alike; an exit code a command raises (``typer.Exit``) becomes the process's.
+    """
+
+    def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:  # noqa: D102
+        try:
+            rv = super().main(*args, standalone_mode=False, **kwargs)
+        except _click_exc.NoArgsIsHelpError as exc:
+            if not standalone_mode:
+                raise
+            exc.show()
+            sys.exit(0)
+        except _click_exc.UsageError as exc:
+            if not standalone_mode:
+                raise
+            _echo_err(_usage_line(exc))
+            sys.exit(2)
+        except PcfError as exc:
+            if not standalone_mode:
+                raise
+            _echo_err(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+            sys.exit(2)
+        except _click_exc.ClickException as exc:  # a file error and the like
+            if not standalone_mode:
+                raise
+            _echo_err(" ".join(exc.format_message().split()))
+            sys.exit(exc.exit_code or 1)
+        except typer.Abort:
+            if not standalone_mode:
+                raise
+            sys.exit(1)
+        if not standalone_mode:
+            return rv
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
 app = typer.Typer(
+    cls=_PcfGroup,
     name="pcf",
     help="pcframework: automated rewards from LLM-generated progress functions.",
     no_args_is_help=True,
@@ -335,8 +401,9 @@ def run_cmd(
         },
     )
     if dry_run:
+        budget = plan(cfg)  # a bad task or baseline fails here, before anything is printed
         typer.echo(dump_config(cfg))
-        typer.echo(json.dumps(plan(cfg), indent=2))
+        typer.echo(json.dumps(budget, indent=2))
         return
     result = run(config=cfg, progress=_tty(), log=typer.echo)
     sel = result.report.get("selected") or {}
@@ -423,27 +490,13 @@ def new_domain(
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Entry point of the ``pcf`` console script."""
+    """Entry point of the ``pcf`` console script (exit codes: see ``docs/cli.md``)."""
     os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
     try:
-        app(args=argv, standalone_mode=False)
-    except PcfError as exc:
-        _echo_err(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
-        sys.exit(2)
+        app(args=argv, prog_name="pcf")
     except KeyboardInterrupt:
         _echo_err("interrupted; resume with 'pcf run --resume RUN_DIR'")
         sys.exit(130)
-    except typer.Exit as exc:
-        sys.exit(exc.exit_code)
-    except Exception as exc:  # click usage errors and the like
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
-            exc.show()
-            sys.exit(2)
-        if isinstance(exc, click.exceptions.Abort):
-            sys.exit(1)
-        raise
 
 
 if __name__ == "__main__":

@@ -88,3 +88,49 @@ def test_listing_commands_exit_zero(command):
     proc = pcf(*command)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip()
+
+
+# -- command-line mistakes: one line, exit 2, "did you mean" ----------------------------------
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (
+            ["run", "minigrid/doorkey-5x5", "--sampels", "2"],
+            "pcf: error: pcf run: no such option --sampels; did you mean --samples?",
+        ),
+        (["run", "minigrid/doorkey-5x5", "--zzz"], "no such option --zzz; see 'pcf run --help'"),
+        (["run", "minigrid/doorkey-5x5", "--samples", "two"], "Invalid value for '--samples'"),
+        (["check"], "pcf check: Missing argument 'program'"),
+        (["check", "p.py"], "pcf check: Missing option '--task'"),
+        (["rnu"], "No such command 'rnu'. Did you mean 'run'?"),
+    ],
+)
+def test_command_line_mistakes_are_one_line_with_exit_2(args, expected):
+    line = one_error_line(pcf(*args))
+    assert expected in line
+    assert "Traceback" not in line
+
+
+def test_command_line_mistakes_through_typer_cli_runner():
+    from typer.testing import CliRunner
+
+    from pcframework.cli import app
+
+    result = CliRunner().invoke(app, ["run", "minigrid/doorkey-5x5", "--sampels", "2"])
+    assert result.exit_code == 2
+    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
+    assert lines == ["pcf: error: pcf run: no such option --sampels; did you mean --samples?"]
+    result = CliRunner().invoke(app, ["run", "nope/x", "--dry-run"])
+    assert result.exit_code == 2 and result.stdout == ""
+    assert result.stderr.startswith("pcf: error: unknown task 'nope/x'")
+
+
+def test_help_and_listings_exit_zero_under_cli_runner():
+    from typer.testing import CliRunner
+
+    from pcframework.cli import app
+
+    result = CliRunner().invoke(app, ["domains"])
+    assert result.exit_code == 0
+    result = CliRunner().invoke(app, ["--help"])
+    assert result.exit_code == 0 and "Usage" in result.stdout
