@@ -1,7 +1,11 @@
 """The ``pcf`` command line (typer).
 
-User errors (any :class:`pcframework.errors.PcfError`) print one line on
-stderr and exit with code 2.
+Exit codes (``docs/cli.md``): 0 everything requested was produced; 1 the
+requested result does not exist (training, selection or evaluation failed; the
+reason is one line on stderr and in ``report.json``'s ``error``); 2 a user error
+(a command-line mistake or any :class:`pcframework.errors.PcfError`: one line
+on stderr); 3 the run's result exists but a requested baseline failed; 130
+interrupted.
 """
 
 from __future__ import annotations
@@ -61,12 +65,12 @@ class _PcfGroup(TyperGroup):
             if not standalone_mode:
                 raise
             _echo_err(_usage_line(exc))
-            sys.exit(2)
+            sys.exit(EXIT_USER_ERROR)
         except PcfError as exc:
             if not standalone_mode:
                 raise
             _echo_err(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
-            sys.exit(2)
+            sys.exit(EXIT_USER_ERROR)
         except _click_exc.ClickException as exc:  # a file error and the like
             if not standalone_mode:
                 raise
@@ -106,6 +110,14 @@ ExecutorOpt = Annotated[str | None, typer.Option("--executor", help="local | ray
 RewardOpt = Annotated[str | None, typer.Option("--reward", help="reward preset")]
 BinningOpt = Annotated[str | None, typer.Option("--binning", help="binning strategy name")]
 BonusOpt = Annotated[str | None, typer.Option("--bonus", help="bonus strategy name")]
+
+
+EXIT_NO_RESULT = 1
+"""Exit code when the requested result does not exist (training, evaluation or selection failed)."""
+EXIT_USER_ERROR = 2
+"""Exit code of a user error: a command-line mistake, a bad config, task name or program."""
+EXIT_BASELINE_FAILED = 3
+"""Exit code when the run's own result exists but a requested baseline failed."""
 
 
 def _echo_err(msg: str) -> None:
@@ -326,7 +338,11 @@ def train(
     if result.get("status") != "ok":
         _echo_err(f"training failed: {result.get('error')}")
         typer.echo(str(run_dir))
-        raise typer.Exit(1)
+        raise typer.Exit(EXIT_NO_RESULT)
+    if result.get("eval_status", "ok") != "ok":
+        _echo_err(" ".join(str(result.get("error")).split()))
+        typer.echo(str(run_dir))
+        raise typer.Exit(EXIT_NO_RESULT)
     typer.echo(str(run_dir))
 
 
@@ -373,7 +389,7 @@ def run_cmd(
 
     if resume is not None:
         result = run(resume=resume, progress=_tty(), log=typer.echo)
-        typer.echo(str(result.run_dir / "report.md"))
+        _say_results(result)
         return
     if task is None and config is None:
         raise ConfigError("name a task, e.g. 'pcf run minigrid/doorkey-8x8'")
@@ -406,18 +422,28 @@ def run_cmd(
         typer.echo(json.dumps(budget, indent=2))
         return
     result = run(config=cfg, progress=_tty(), log=typer.echo)
-    sel = result.report.get("selected") or {}
-    if sel and sel.get("eval_success_mean") is None:
-        typer.echo(f"selected {sel['id']}: evaluation failed: {sel.get('error')}")
-    elif sel:
+    _say_results(result)
+
+
+def _say_results(result: Any) -> None:
+    """Print a run's results; what it could not produce goes to stderr and sets the exit code."""
+    report = result.report
+    sel = report.get("selected") or {}
+    if sel and sel.get("eval_success_mean") is not None:
         typer.echo(
             f"selected {sel['id']}: eval success {sel['eval_success_mean']:.2f} "
             f"± {sel['eval_success_std']:.2f} over {len(sel['eval_seeds'])} fresh seeds"
         )
-    for b in result.report.get("baselines", []):
+    for b in report.get("baselines", []):
         if b.get("eval_success_mean") is not None:
             typer.echo(f"baseline {b['name']}: eval success {b['eval_success_mean']:.2f}")
     typer.echo(str(result.run_dir / "report.md"))
+    for problem in report.get("problems") or []:
+        _echo_err(problem)
+    if report.get("error"):
+        raise typer.Exit(EXIT_NO_RESULT)
+    if report.get("problems"):
+        raise typer.Exit(EXIT_BASELINE_FAILED)
 
 
 @app.command("eval")

@@ -276,6 +276,7 @@ def run(
     Returns:
         The run directory and report.
     """
+    _refuse_in_spawned_import()
     say = log or (lambda _msg: None)
     if resume is not None:
         rd = RunDir.open(resume)
@@ -372,12 +373,14 @@ def run(
         late = [b for b in config.baselines if REWARD_PRESETS[b]["uses_program"]]
         late_payloads = []
         for b in late:
-            source, kind = _baseline_program(b, rd, config, task_obj, domain, candidates, selected)
-            if source is None:
-                results[f"baseline-{b}"] = {
-                    "status": "failed",
-                    "error": "no valid program for this baseline",
-                }
+            source, kind, why = _baseline_program(
+                b, rd, config, task_obj, domain, candidates, selected
+            )
+            if source is None:  # recorded where the report and a resume read it
+                failed = {"status": "failed", "job_id": f"baseline-{b}", "error": why}
+                write_json(rd.job_dir(f"baseline-{b}") / "result.json", failed)
+                results[f"baseline-{b}"] = failed
+                say(f"baseline {b} failed: {why}")
                 continue
             late_payloads.append(
                 _payload(
@@ -433,6 +436,26 @@ def run(
     rd.mark("report")
     say(f"report: {rd.path / 'report.md'}")
     return RunResult(run_dir=rd.path, report=report)
+
+
+def _refuse_in_spawned_import() -> None:
+    """End a spawned worker that is importing a script which calls ``pcf.run`` unguarded.
+
+    Training jobs run in spawned processes, which import the main script again
+    (as ``__mp_main__``). A script calling :func:`run` at module level, without
+    ``if __name__ == "__main__":``, would start a whole new run in every worker;
+    the worker exits at once with
+    :data:`~pcframework.train.executors.UNGUARDED_MAIN_EXIT` and the parent's
+    executor raises a :class:`~pcframework.errors.ConfigError` saying so.
+    """
+    import multiprocessing
+
+    if getattr(multiprocessing.current_process(), "_inheriting", False):
+        import os
+
+        from pcframework.train.executors import UNGUARDED_MAIN_EXIT
+
+        os._exit(UNGUARDED_MAIN_EXIT)
 
 
 def _train_seed(master: int, index: int) -> int:
@@ -665,13 +688,20 @@ def _baseline_program(
     candidates: list[dict[str, Any]],
     selected: dict[str, Any] | None,
 ) -> tuple[str | None, str]:
-    """The program a baseline trains with: the selected one, or an LLM reward."""
+    """The program a baseline trains with: the selected one, or an LLM reward.
+
+    Returns:
+        ``(source, kind, reason)``: ``source`` is ``None`` when there is no
+        program, and ``reason`` then says why, on one line.
+    """
     if name != "llm-reward":
         chosen = selected or next((c for c in candidates if c["status"] == "ok"), None)
-        return (chosen["source"] if chosen else None), "progress"
+        if chosen is None:
+            return None, "progress", "no progress program passed the checks, so it has none"
+        return chosen["source"], "progress", ""
     path = rd.path / "llm-reward" / "reward.py"
     if path.is_file():
-        return path.read_text(encoding="utf-8"), "reward"
+        return path.read_text(encoding="utf-8"), "reward", ""
     try:
         cands, _ = ask_for_programs(
             task,
@@ -683,13 +713,20 @@ def _baseline_program(
             ledger_path=rd.path / "llm" / "ledger.jsonl",
         )
     except Exception as exc:  # noqa: BLE001 - a baseline's failure is recorded, not fatal
-        write_json(rd.path / "llm-reward" / "error.json", {"error": str(exc)})
-        return None, "reward"
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        why = f"no LLM-written reward: {first}"
+        write_json(rd.path / "llm-reward" / "error.json", {"error": why})
+        return None, "reward", why
     ok = next((c for c in cands if c.status == "ok"), None)
     if ok is None or ok.source is None:
-        return None, "reward"
+        last = next(
+            (a.error for c in cands for a in reversed(c.attempts) if a.error), "no reply"
+        )
+        why = f"the LLM-written reward did not pass the checks: {' '.join(str(last).split())}"
+        write_json(rd.path / "llm-reward" / "error.json", {"error": why})
+        return None, "reward", why
     write_text(path, ok.source)
-    return ok.source, "reward"
+    return ok.source, "reward", ""
 
 
 def _replies(domain: Domain, task: Task, kind: str) -> list[Any]:
@@ -722,6 +759,7 @@ def train_one(
     Returns:
         The run directory and the ``train.json`` content.
     """
+    _refuse_in_spawned_import()
     task_obj = get_task(task)
     domain = domain_of(task_obj)
     _, _, uses_program = config.reward.resolved()
@@ -770,7 +808,10 @@ def train_one(
 
         ev = dict(payload, kind="eval", eval_seeds=eval_seeds(config.seed, config.eval.seeds))
         er = executor.map(_job_entry(), [ev])[0]
+        out["eval_status"] = er.get("status")
         out["eval_success_mean"] = er.get("mean")
         out["eval_success_std"] = er.get("std")
+        if er.get("status") != "ok":
+            out["error"] = f"evaluation failed: {er.get('error') or 'no result'}"
     write_json(rd.path / "train.json", out)
     return rd.path, out

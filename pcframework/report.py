@@ -118,8 +118,11 @@ def build_report(run_dir: str | Path) -> dict[str, Any]:
         k_full = len([c for c in candidates if c["status"] not in ("rejected", "duplicate")]) * max(
             train_steps
         )
+    error, problems = _problems(candidates, selected, baselines, state)
     report = {
         "task": config.get("task"),
+        "error": error,
+        "problems": problems,
         "run_dir": str(run),
         "env_steps_total": env_total,
         "selection_env_steps": sum(c["env_steps"] for c in candidates),
@@ -133,6 +136,47 @@ def build_report(run_dir: str | Path) -> dict[str, Any]:
         "llm_model": config.get("llm", {}).get("model", "replay"),
     }
     return report
+
+
+def _short(text: Any, limit: int = 200) -> str:
+    line = " ".join(str(text).split())
+    return line if len(line) <= limit else line[: limit - 3] + "..."
+
+
+def _problems(
+    candidates: list[dict[str, Any]],
+    selected: dict[str, Any] | None,
+    baselines: list[dict[str, Any]],
+    state: dict[str, Any],
+) -> tuple[str | None, list[str]]:
+    """What a run was asked for and could not produce, one line each.
+
+    Returns:
+        ``(error, problems)``: ``error`` says why the main result (the selected
+        policy's fresh-seed evaluation) does not exist, or is ``None``;
+        ``problems`` lists that and every failed baseline.
+    """
+    error = None
+    if selected is not None and selected.get("eval_success_mean") is None:
+        why = selected.get("error") or "no evaluation result was written"
+        error = f"evaluation of the selected candidate {selected['id']} failed: {_short(why)}"
+    elif selected is None and "selection" in state:
+        if not candidates:
+            error = "no candidate was selected: the run's reward trains no program candidates"
+        else:
+            valid = [c for c in candidates if c["status"] not in ("rejected", "duplicate")]
+            pool = valid or candidates
+            reasons = "; ".join(f"{c['id']}: {_short(c.get('error') or c['status'], 120)}" for c in pool)
+            what = "every candidate failed in training" if valid else "no candidate passed the checks"
+            error = f"no candidate was selected: {what} ({reasons})"
+    problems = [error] if error else []
+    for b in baselines:
+        if b.get("eval_success_mean") is None and "eval" in state:
+            why = b.get("error") or (
+                "not trained" if b.get("status") == "not-trained" else "no evaluation result"
+            )
+            problems.append(f"baseline {b['name']} failed: {_short(why)}")
+    return error, problems
 
 
 def _fmt(x: Any, digits: int = 2) -> str:
@@ -150,8 +194,18 @@ def _fmt(x: Any, digits: int = 2) -> str:
 def render_markdown(report: dict[str, Any]) -> str:
     """The ``report.md`` text of a report dict."""
     lines = [f"# Run report: {report['task']}", ""]
+    if report.get("problems"):
+        lines += ["**What this run could not produce:**", ""]
+        lines += [f"- {p}" for p in report["problems"]]
+        lines.append("")
     sel = report.get("selected")
-    if sel:
+    if sel and sel.get("eval_success_mean") is None:
+        lines += [
+            f"Selected candidate **{sel['id']}**: evaluation failed: "
+            f"{sel.get('error') or 'no evaluation result was written'}.",
+            "",
+        ]
+    elif sel:
         lines += [
             f"Selected candidate **{sel['id']}**: evaluation success "
             f"**{_fmt(sel['eval_success_mean'])} ± {_fmt(sel['eval_success_std'])}** "
@@ -160,7 +214,7 @@ def render_markdown(report: dict[str, Any]) -> str:
             "",
         ]
     else:
-        lines += ["No candidate was selected (none trained successfully).", ""]
+        lines += [f"No candidate was selected: {report.get('error') or 'none trained'}.", ""]
     lines += [
         f"Env steps in total: {_fmt(report['env_steps_total'])}; "
         f"on selection: {_fmt(report['selection_env_steps'])}"
@@ -217,6 +271,11 @@ def render_markdown(report: dict[str, Any]) -> str:
     if errors:
         lines += ["## Rejected or failed candidates", ""]
         lines += [f"- {c['id']}: {c['error']}" for c in errors]
+        lines.append("")
+    failed = [b for b in report["baselines"] if b.get("error")]
+    if failed:
+        lines += ["## Failed baselines", ""]
+        lines += [f"- {b['name']}: {b['error']}" for b in failed]
         lines.append("")
     plots = Path(report["run_dir"]) / "plots"
     if plots.is_dir():

@@ -18,7 +18,23 @@ from typing import Any, Protocol
 
 from pcframework.errors import ConfigError
 
-__all__ = ["Executor", "LocalExecutor", "RayExecutor", "make_executor", "default_workers"]
+__all__ = [
+    "UNGUARDED_MAIN_EXIT",
+    "Executor",
+    "LocalExecutor",
+    "RayExecutor",
+    "make_executor",
+    "default_workers",
+]
+
+UNGUARDED_MAIN_EXIT = 86
+"""Exit code of a spawned worker that found ``pcf.run`` called while it imported the script."""
+
+UNGUARDED_MAIN_MESSAGE = (
+    "the script that calls pcf.run() runs it at module level: spawned training workers import "
+    "the script again and would start a run each; put the call under "
+    "'if __name__ == \"__main__\":'"
+)
 
 JobFn = Callable[[dict[str, Any]], dict[str, Any]]
 PollFn = Callable[[], None]
@@ -126,6 +142,8 @@ class LocalExecutor:
                     try:  # the result may land just as the process exits
                         results[i] = q.get(timeout=1.0)
                     except queue.Empty:
+                        if proc.exitcode == UNGUARDED_MAIN_EXIT:
+                            raise ConfigError(UNGUARDED_MAIN_MESSAGE) from None
                         results[i] = {
                             "status": "failed",
                             "error": f"worker process died (exit code {proc.exitcode})",

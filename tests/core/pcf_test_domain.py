@@ -66,3 +66,32 @@ class ScriptedMiniGrid(MiniGridDomain):
 
     def reference_replies(self, task: Task, kind: str = "progress") -> list[ReferenceReply]:
         return [ReferenceReply(text=r, note=f"scripted-{i}") for i, r in enumerate(self._replies)]
+
+
+class _EvalSeedsBreak:
+    """Wraps an env so that a reset with an evaluation seed (above 10**8) raises."""
+
+    def __new__(cls, env):  # noqa: D102 - a gymnasium wrapper built on the fly
+        import gymnasium as gym
+
+        class EvalBreaks(gym.Wrapper):
+            def reset(self, *, seed=None, options=None):
+                if seed is not None and seed > 10**8:
+                    raise RuntimeError("the evaluation env is broken")
+                return self.env.reset(seed=seed, options=options)
+
+        return EvalBreaks(env)
+
+
+class EvalBreaksMiniGrid(ScriptedMiniGrid):
+    """Trains as ScriptedMiniGrid does; its env fails on every fresh evaluation seed."""
+
+    def make_env(self, task: Task, render_mode: str | None = None):
+        return _EvalSeedsBreak(super().make_env(task, render_mode=render_mode))
+
+
+class NoRewardRepliesMiniGrid(ScriptedMiniGrid):
+    """ScriptedMiniGrid without stored reward replies (the llm-reward baseline has none)."""
+
+    def reference_replies(self, task: Task, kind: str = "progress") -> list[ReferenceReply]:
+        return [] if kind == "reward" else super().reference_replies(task, kind)
