@@ -520,6 +520,9 @@ def main(argv: list[str] | None = None) -> None:
     os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
     try:
         app(args=argv, prog_name="pcf")
+    except SystemExit as exc:
+        if exc.code not in (0, None):  # success returns, as a function called from Python does
+            raise
     except KeyboardInterrupt:
         _echo_err("interrupted; resume with 'pcf run --resume RUN_DIR'")
         sys.exit(130)

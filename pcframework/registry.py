@@ -4,7 +4,8 @@ Discovery, loading and validation are separate steps. Built-in strategies are
 registered through the same entry-point groups as third-party ones (see
 ``pyproject.toml``). A plugin that fails to load is recorded as a
 :class:`PluginLoadError` naming its distribution and entry point; the other
-plugins still load.
+plugins still load. A domain name that two distributions register is an error
+naming both, and neither loads (:meth:`Registry.get_domain` of that name says so).
 
 Environment variables:
     PCF_DISABLE_PLUGIN_AUTOLOAD: when ``1``, entry points are not scanned; only
@@ -138,6 +139,7 @@ class Registry:
         self._extra_tasks: dict[str, dict[str, Task]] = {}
         self._strategies: dict[str, dict[str, type]] = {BINNING_GROUP: {}, BONUS_GROUP: {}}
         self._errors: list[PluginLoadError] = []
+        self._duplicates: dict[str, list[str]] = {}
         self._loaded_domains = False
         self._loaded_strategies = False
 
@@ -146,13 +148,27 @@ class Registry:
         if self._loaded_domains:
             return
         self._loaded_domains = True
+        found: dict[str, list[tuple[PluginSpec, Domain]]] = {}
         for spec in discover(DOMAIN_GROUP):
             try:
                 domain = _validate_domain(_load(spec), spec)
             except PluginLoadError as exc:
                 self._errors.append(exc)
                 continue
-            self._domains.setdefault(domain.name, domain)
+            found.setdefault(domain.name, []).append((spec, domain))
+        for name, claims in found.items():
+            dists = sorted({spec.distribution for spec, _ in claims})
+            if len(dists) > 1:  # duplicates are errors (DESIGN.md): neither one wins
+                where = " and ".join(repr(d) for d in dists)
+                self._errors.append(
+                    PluginLoadError(
+                        f"domain {name!r} is registered by distributions {where}; neither is "
+                        "loaded: uninstall one, or rename its domain"
+                    )
+                )
+                self._duplicates[name] = dists
+                continue
+            self._domains[name] = claims[0][1]
 
     def register_domain(self, domain: Domain) -> None:
         """Register a domain at run time (no package needed)."""
@@ -185,6 +201,11 @@ class Registry:
         """Look up a domain by name."""
         domains = self.domains()
         if name not in domains:
+            if name in self._duplicates:
+                where = " and ".join(repr(d) for d in self._duplicates[name])
+                raise PluginLoadError(
+                    f"domain {name!r} is registered by distributions {where}; uninstall one"
+                )
             raise UnknownNameError("domain", name, list(domains))
         return domains[name]
 
@@ -211,6 +232,8 @@ class Registry:
             else:
                 raise UnknownNameError("task", name, all_names)
         dom_name, _, task_id = name.partition("/")
+        if dom_name in self._duplicates:
+            self.get_domain(dom_name)  # raises, naming both distributions
         if dom_name not in self.domains():
             raise UnknownNameError("task", name, all_names)
         for task in self.tasks(dom_name):

@@ -12,7 +12,11 @@ For each task the checker builds the environment the way training does
 * every feature-library helper has type hints and a docstring;
 * the prompt renders (``pcframework.prompt.render_messages``);
 * every stored reply compiles (``pcframework.program.compile_program``) and
-  returns finite numbers, one per declared variable, on the rollout states.
+  returns finite numbers, one per declared variable, on the rollout states;
+* what ``pcf run`` enforces beyond that (:mod:`pcframework.testing.stages`): the
+  degenerate-program rule of synthesis, ``@reads`` on real states, the reward
+  replies, and a short training and evaluation through the job code.
+* an entry point of ``pcframework.domains`` that loads the domain carries its name.
 
 The prompt and program stages are imported lazily. They can also be passed in
 (``renderer=``, ``compiler=``), which keeps this module free of imports from
@@ -54,6 +58,8 @@ class CheckReport:
         skipped: ``(task, message)`` pairs for checks that could not run because a
             pipeline stage is not importable in this installation.
         states_checked: Number of snapshots checked per task.
+        trained: Per task, the fresh-seed evaluation after the short training
+            (``check_domain(train_steps=...)``), when it ran and passed.
     """
 
     domain: str
@@ -61,6 +67,7 @@ class CheckReport:
     problems: list[tuple[str, str]] = field(default_factory=list)
     skipped: list[tuple[str, str]] = field(default_factory=list)
     states_checked: dict[str, int] = field(default_factory=dict)
+    trained: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -132,6 +139,7 @@ def check_domain(
     require_replies: bool = True,
     renderer: Renderer | None = None,
     compiler: Compiler | None = None,
+    train_steps: int = 256,
 ) -> CheckReport:
     """Check a domain plugin against the contract every pipeline stage relies on.
 
@@ -146,7 +154,11 @@ def check_domain(
         renderer: ``renderer(task, domain) -> messages``; default
             ``pcframework.prompt.render_messages``.
         compiler: ``compiler(text, functions, kind="progress") -> program``; default
-            ``pcframework.program.compile_program``.
+            ``pcframework.program.compile_program``. With the default, the checks of
+            :mod:`pcframework.testing.stages` run too (degenerate rule, ``@reads`` on real
+            states, reward replies, a short training and evaluation).
+        train_steps: Env steps of the short training per task through ``pcf run``'s job
+            code (0: no training).
 
     Returns:
         The report; call :meth:`CheckReport.raise_for_problems` to turn problems into
@@ -164,11 +176,16 @@ def check_domain(
     if not domain.name:
         report.problems.append(("?", "the domain has no name; set the class attribute `name`"))
         return report
+    _check_entry_point_name(domain, report)
     selected = _select_tasks(domain, tasks, report)
     if renderer is None:
         renderer = _lazy("pcframework.prompt", "render_messages")
+    real_stages = compiler is None
     if compiler is None:
         compiler = _lazy("pcframework.program", "compile_program")
+    real_stages = real_stages and compiler is not None
+    if train_steps < 0:
+        raise DomainError("check_domain needs train_steps >= 0")
     for task in selected:
         report.tasks.append(task.name)
         found = _TaskProblems(report, task.name)
@@ -183,10 +200,44 @@ def check_domain(
                 require_replies,
                 renderer,
                 compiler,
+                train_steps if real_stages else None,
             )
         except Exception as exc:  # a plugin bug must end up in the report, not crash the check
             found.add(f"check aborted by an unexpected error: {_err(exc)}")
     return report
+
+
+def _check_entry_point_name(domain: Domain, report: CheckReport) -> None:
+    """An entry point of ``pcframework.domains`` that loads this domain must carry its name."""
+    from pcframework.registry import DOMAIN_GROUP, PluginSpec, discover
+
+    own = type(domain).__module__
+    for spec in discover(DOMAIN_GROUP):
+        module = spec.value.split(":", 1)[0].strip()
+        if not (own == module or own.startswith(module + ".")):
+            continue
+        try:
+            target = _load_entry_point(spec)
+        except Exception:  # noqa: BLE001 - a broken entry point is the registry's report
+            continue
+        ours = target is domain or (
+            isinstance(target, type) and isinstance(domain, target) or type(target) is type(domain)
+        )
+        if ours and spec.name != domain.name:
+            assert isinstance(spec, PluginSpec)
+            report.problems.append(
+                (
+                    domain.name,
+                    f"{spec.where()} loads domain {domain.name!r}: the entry-point name must "
+                    f"equal Domain.name (rename the entry point to {domain.name!r})",
+                )
+            )
+
+
+def _load_entry_point(spec: Any) -> Any:
+    from importlib import metadata
+
+    return metadata.EntryPoint(name=spec.name, value=spec.value, group=spec.group).load()
 
 
 def _lazy(module: str, attr: str) -> Callable[..., Any] | None:
@@ -245,13 +296,25 @@ def _check_task(
     require_replies: bool,
     renderer: Renderer | None,
     compiler: Compiler | None,
+    train_steps: int | None,
 ) -> None:
     fields = _check_state_fields(domain, task, found)
     functions = _check_feature_library(domain, task, found)
     _check_prompt(domain, task, found, renderer, fields, functions)
     states = _rollouts(domain, task, found, rollout_steps, episodes, seed, fields)
     found.report.states_checked[task.name] = len(states)
-    _check_replies(domain, task, found, compiler, functions, states, require_replies)
+    source = _check_replies(
+        domain, task, found, compiler, functions, states, require_replies, train_steps is not None
+    )
+    if train_steps is None or compiler is None:
+        return
+    from pcframework.testing import stages
+
+    stages.check_reward_replies(domain, task, functions, states, compiler, found.add)
+    if train_steps > 0 and states:
+        evaluation = stages.check_short_training(domain, task, source, train_steps, seed, found.add)
+        if evaluation is not None:
+            found.report.trained[task.name] = evaluation
 
 
 def _check_state_fields(
@@ -751,22 +814,26 @@ def _check_replies(
     functions: Mapping[str, Callable[..., Any]],
     states: Sequence[dict[str, Any]],
     require_replies: bool,
-) -> None:
+    real_stages: bool = False,
+) -> str | None:
+    """Check the progress replies; return the source of the first good one (or ``None``)."""
     try:
         replies = list(domain.reference_replies(task))
     except Exception as exc:
         found.add(f"domain.reference_replies(task) failed: {_err(exc)}")
-        return
+        return None
     if not replies:
         if require_replies:
             found.add(
                 f"no reference replies; add replies/{task.id}/*.md next to the domain module "
                 "(package data) or pass require_replies=False"
             )
-        return
+        return None
     if compiler is None:
         found.skip("replies not compiled: pcframework.program.compile_program is not available")
-        return
+        return None
+    good: str | None = None
+    probes: list[dict[str, Any]] | None = None
     for index, reply in enumerate(replies, start=1):
         label = f"reference reply {index} ({reply.note or 'no note'})"
         if not reply.label.strip():
@@ -777,6 +844,7 @@ def _check_replies(
             found.add(f"{label} does not compile: {_err(exc)}")
             continue
         count = _declared_count(program)
+        outputs = []
         for state in states:
             try:
                 values = program(copy.deepcopy(state))
@@ -787,6 +855,21 @@ def _check_replies(
             if problem:
                 found.add(f"{label} {problem} on a rollout state")
                 break
+            outputs.append(values)
+        else:
+            if not real_stages:
+                continue
+            from pcframework.testing import stages
+
+            if probes is None:
+                probes = stages.probe_states(domain, task)
+            problem = stages.degenerate_problem(program, probes)
+            if problem:
+                found.add(f"{label} {problem}")
+            stages.check_reads(label, reply.text, functions, states, compiler, found.add)
+            if problem is None and good is None:
+                good = getattr(program, "source", None)
+    return good
 
 
 def _declared_count(program: Any) -> int | None:

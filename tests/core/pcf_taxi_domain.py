@@ -121,3 +121,12 @@ class TaxiDomain(Domain):
 
     def make_env(self, task: Task, render_mode: str | None = None) -> gym.Env:
         return _Success(super().make_env(task, render_mode=render_mode))
+
+
+class WrongAlgoTaxi(TaxiDomain):
+    """Taxi trained with SAC, which needs a Box action space: the training fails."""
+
+    def tasks(self) -> list[Task]:
+        (task,) = super().tasks()
+        training = task.training.model_copy(update={"algo": "SAC", "hyperparams": {}})
+        return [task.model_copy(update={"training": training})]

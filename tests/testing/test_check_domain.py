@@ -320,7 +320,9 @@ def test_the_real_program_stage_rejects_bad_replies(body: str, expected: str) ->
     class BadReply(ToyDomain):
         replies = (TOY_REPLY.replace('return (state["x"], distance_to(state["x"], 5.0))', body),)
 
-    report = check_domain(BadReply(), tasks=["walk"], renderer=renderer_listing_everything)
+    report = check_domain(
+        BadReply(), tasks=["walk"], renderer=renderer_listing_everything, train_steps=0
+    )
     assert len(report.problems) == 1, report.format()
     task, message = report.problems[0]
     assert task == "toy/walk"

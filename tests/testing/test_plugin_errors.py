@@ -193,3 +193,65 @@ def test_pcf_plugins_loads_only_the_named_ones(
     assert list(registry.domains()) == ["kitgood"]
     assert len(kit_errors()) == 1
     assert "kitbadtask" in kit_errors()[0]
+
+
+@pytest.fixture
+def twins(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
+    """Two distributions registering the same domain name 'kittwin'."""
+    for dist, module in (("pcf-kit-twin-a", "pcf_kit_twin_a"), ("pcf-kit-twin-b", "pcf_kit_twin_b")):
+        make_dist(
+            tmp_path,
+            dist,
+            {"kittwin": f"{module}:GoodDomain"},
+            {module: GOOD_MODULE.format(name="kittwin")},
+        )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delenv("PCF_PLUGINS", raising=False)
+    monkeypatch.delenv("PCF_DISABLE_PLUGIN_AUTOLOAD", raising=False)
+    importlib.invalidate_caches()
+    registry.reset()
+    yield tmp_path
+    registry.reset()
+    for module in ("pcf_kit_twin_a", "pcf_kit_twin_b"):
+        sys.modules.pop(module, None)
+
+
+def test_a_domain_name_two_distributions_register_is_one_error_and_neither_loads(twins: Path):
+    assert "kittwin" not in registry.domains()
+    assert "minigrid" in registry.domains()  # the others still load
+    (line,) = [str(e) for e in registry.errors() if "kittwin" in str(e)]
+    assert line == (
+        "domain 'kittwin' is registered by distributions 'pcf-kit-twin-a' and 'pcf-kit-twin-b'; "
+        "neither is loaded: uninstall one, or rename its domain"
+    )
+    with pytest.raises(PluginLoadError, match="'pcf-kit-twin-a' and 'pcf-kit-twin-b'; uninstall"):
+        registry.get_domain("kittwin")
+    with pytest.raises(PluginLoadError, match="registered by distributions"):
+        registry.get_task("kittwin/reach")
+
+
+def test_check_domain_flags_an_entry_point_name_unlike_the_domain_name(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from pcframework.testing import check_domain
+
+    make_dist(
+        tmp_path,
+        "pcf-kit-misnamed",
+        {"kitmisnamed": "pcf_kit_misnamed:GoodDomain"},
+        {"pcf_kit_misnamed": GOOD_MODULE.format(name="kitother")},
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    importlib.invalidate_caches()
+    try:
+        module = importlib.import_module("pcf_kit_misnamed")
+        report = check_domain(module.GoodDomain(), require_replies=False, train_steps=0)
+        lines = [m for _, m in report.problems if "entry-point name" in m]
+        assert lines == [
+            "entry point 'kitmisnamed' (pcf_kit_misnamed:GoodDomain) of distribution "
+            "'pcf-kit-misnamed' loads domain 'kitother': the entry-point name must equal "
+            "Domain.name (rename the entry point to 'kitother')"
+        ]
+    finally:
+        sys.modules.pop("pcf_kit_misnamed", None)
+        registry.reset()

@@ -50,7 +50,9 @@ def test_pcf_check_domain_fails_the_test_with_the_report(pcf_check_domain) -> No
         replies = ()
 
     with pytest.raises(pytest.fail.Exception) as info:
-        pcf_check_domain(NoReplies(), tasks=["walk"], renderer=renderer_listing_everything)
+        pcf_check_domain(
+            NoReplies(), tasks=["walk"], renderer=renderer_listing_everything, train_steps=0
+        )
     lines = str(info.value).splitlines()
     assert lines[0] == "domain 'toy': 1 problem(s) in 1 of 1 task(s)"
     assert lines[1].startswith("toy/walk: no reference replies")
