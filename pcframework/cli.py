@@ -108,6 +108,13 @@ OutOpt = Annotated[str | None, typer.Option("--out", help="root folder of run di
 ConfigOpt = Annotated[Path | None, typer.Option("--config", help="TOML run config")]
 ExecutorOpt = Annotated[str | None, typer.Option("--executor", help="local | ray")]
 RewardOpt = Annotated[str | None, typer.Option("--reward", help="reward preset")]
+SetOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--set",
+        help="KEY=VALUE config override, repeatable, e.g. reward.bonus_params.scope=global",
+    ),
+]
 BinningOpt = Annotated[str | None, typer.Option("--binning", help="binning strategy name")]
 BonusOpt = Annotated[str | None, typer.Option("--bonus", help="bonus strategy name")]
 
@@ -157,8 +164,26 @@ def _config(
         "reward.binning": binning,
         "reward.bonus": bonus,
     }
+    overrides.update(_set_overrides(more.pop("set", None) or []))
     overrides.update(more)
     return load_config(config, overrides)
+
+
+def _set_overrides(items: list[str]) -> dict[str, Any]:
+    """``--set KEY=VALUE`` pairs; VALUE is read as a TOML value, else taken as text."""
+    import tomllib
+
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--set {item!r}: write KEY=VALUE, e.g. reward.bonus_params.scope=global")
+        try:
+            value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()
+        out[key.strip()] = value
+    return out
 
 
 # -- discovery ----------------------------------------------------------------
@@ -314,6 +339,7 @@ def train(
     config: ConfigOpt = None,
     coef: Annotated[float | None, typer.Option("--coef", help="bonus coefficient lambda")] = None,
     no_eval: Annotated[bool, typer.Option("--no-eval", help="skip fresh-seed evaluation")] = False,
+    set_: SetOpt = None,
 ) -> None:
     """Train one policy on TASK with a given program and reward."""
     from pcframework.pipeline import train_one
@@ -328,7 +354,7 @@ def train(
         seeds=seeds,
         seed=seed,
         out=out,
-        **{"reward.coef": coef},
+        **{"reward.coef": coef, "set": set_},
     )
     source = _read_program(program) if program is not None else None
     run_dir, result = train_one(
@@ -382,6 +408,7 @@ def run_cmd(
     dry_run: Annotated[
         bool, typer.Option("--dry-run", help="print config and budget only")
     ] = False,
+    set_: SetOpt = None,
 ) -> None:
     """The main job: sample K programs, train, select, evaluate on fresh seeds, report."""
     from pcframework.config import dump_config
@@ -414,6 +441,7 @@ def run_cmd(
             "workers": workers,
             "ray_address": address,
             "eval.episodes": episodes,
+            "set": set_,
         },
     )
     if dry_run:

@@ -23,6 +23,7 @@ __all__ = [
     "SelectionConfig",
     "TrainingConfig",
     "load_config",
+    "with_task_defaults",
     "REWARD_PRESETS",
 ]
 
@@ -124,6 +125,37 @@ class RewardConfig(_Model):
         binning = self.binning if self.binning is not None else spec["binning"]
         bonus = self.bonus if self.bonus is not None else spec["bonus"]
         return binning, bonus, bool(spec["uses_program"])
+
+
+def with_task_defaults(reward: RewardConfig, defaults: Any) -> RewardConfig:
+    """The reward config a run uses: the task's defaults under the user's settings.
+
+    Args:
+        reward: The user's ``[reward]`` settings (keys they set are in
+            ``model_fields_set``).
+        defaults: The task's :class:`~pcframework.domain.RewardDefaults`.
+
+    Returns:
+        A new config: each of ``preset``, ``binning``, ``bonus``, ``coef`` the user did
+        not set comes from the task; the task's params of the resolved binning and
+        bonus are merged under the user's.
+    """
+    user = reward.model_fields_set
+    update: dict[str, Any] = {}
+    for key in ("preset", "binning", "bonus", "coef"):
+        value = getattr(defaults, key, None)
+        if key not in user and value is not None:
+            update[key] = value
+    merged = reward.model_copy(update=update)
+    binning, bonus, _ = merged.resolved()
+    bin_defaults = dict((getattr(defaults, "binning_params", {}) or {}).get(binning or "", {}))
+    bonus_defaults = dict((getattr(defaults, "bonus_params", {}) or {}).get(bonus, {}))
+    return merged.model_copy(
+        update={
+            "binning_params": {**bin_defaults, **merged.binning_params},
+            "bonus_params": {**bonus_defaults, **merged.bonus_params},
+        }
+    )
 
 
 class TrainingConfig(_Model):

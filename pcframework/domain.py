@@ -25,6 +25,7 @@ __all__ = [
     "Domain",
     "FeatureLibrary",
     "ReferenceReply",
+    "RewardDefaults",
     "StateField",
     "Task",
     "TrainingDefaults",
@@ -56,6 +57,36 @@ class StateField(BaseModel):
     units: str | None = None
 
 
+class RewardDefaults(BaseModel):
+    """Default reward settings of a task, applied under the user's run config.
+
+    Any key of the run config's ``[reward]`` table a task may default: a key the
+    user's config sets wins; the params are merged key by key, the user's over
+    the task's, for the strategy the run resolves to. Params are keyed by strategy
+    name, so a default for ``inverse-sqrt`` never reaches another bonus.
+
+    Attributes:
+        preset: Reward preset (``progress-counts``, ...).
+        binning: Binning strategy name.
+        bonus: Bonus strategy name.
+        coef: Bonus coefficient lambda (default: :attr:`TrainingDefaults.lambda_bonus`).
+        binning_params: Per binning name, default constructor arguments.
+        bonus_params: Per bonus name, default constructor arguments, e.g.
+            ``{"inverse-sqrt": {"scope": "episodic"}}``.
+        note: Which measurement chose these defaults (shown by ``pcf run --dry-run``).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    preset: str | None = None
+    binning: str | None = None
+    bonus: str | None = None
+    coef: float | None = Field(default=None, ge=0)
+    binning_params: dict[str, dict[str, Any]] = Field(default_factory=dict)
+    bonus_params: dict[str, dict[str, Any]] = Field(default_factory=dict)
+    note: str = ""
+
+
 class TrainingDefaults(BaseModel):
     """Default training settings of a task; a run config may override each.
 
@@ -66,6 +97,7 @@ class TrainingDefaults(BaseModel):
         n_envs: Number of vectorized environments.
         hyperparams: Extra keyword arguments for the algorithm constructor.
         lambda_bonus: Default bonus coefficient for this task.
+        reward: Default reward settings (:class:`RewardDefaults`), under the user's.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -76,6 +108,7 @@ class TrainingDefaults(BaseModel):
     n_envs: int = Field(default=16, gt=0)
     hyperparams: dict[str, Any] = Field(default_factory=dict)
     lambda_bonus: float = Field(default=0.01, ge=0)
+    reward: RewardDefaults = Field(default_factory=RewardDefaults)
 
 
 class Task(BaseModel):
@@ -89,7 +122,8 @@ class Task(BaseModel):
         success_key: ``info`` key that is true on a successful step.
         training: Default training settings.
         prompt_notes: Extra text appended to the task section of the prompt.
-        max_episode_steps: Episode limit, when the env does not set one.
+        max_episode_steps: Episode limit passed to ``gym.make``; it overrides the limit
+            the env id was registered with (``None`` keeps that one).
         domain: Name of the domain that owns the task (filled at registration).
     """
 

@@ -21,7 +21,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pcframework.config import REWARD_PRESETS, RunConfig, dump_config, load_config
+from pcframework.config import (
+    REWARD_PRESETS,
+    RewardConfig,
+    RunConfig,
+    dump_config,
+    load_config,
+    with_task_defaults,
+)
 from pcframework.domain import Domain, Task
 from pcframework.errors import ConfigError, RunDirError
 from pcframework.registry import domain_of, get_task
@@ -93,8 +100,18 @@ def _training_settings(config: RunConfig, task: Task) -> dict[str, Any]:
     }
 
 
+def _run_reward(config: RunConfig, task: Task) -> RewardConfig:
+    """The run's own reward settings: the task's reward defaults under the user's."""
+    return with_task_defaults(config.reward, task.training.reward)
+
+
 def _reward_spec(config: RunConfig, task: Task, preset: str | None) -> dict[str, Any]:
-    rc = config.reward if preset is None else config.reward.model_copy(update={"preset": preset})
+    """The reward of a job: the run's own (``preset=None``), or a baseline preset as it is."""
+    rc = (
+        _run_reward(config, task)
+        if preset is None
+        else config.reward.model_copy(update={"preset": preset})
+    )
     if preset is not None:  # a baseline uses its preset as it is, not the run's overrides
         rc = rc.model_copy(update={"binning": None, "bonus": None})
     binning, bonus, uses_program = rc.resolved()
@@ -220,7 +237,7 @@ def plan(config: RunConfig) -> dict[str, Any]:
 
     task = get_task(config.task)
     _check_baselines(config.baselines)
-    config.reward.resolved()
+    reward = _reward_spec(config, task, None)
     train = _training_settings(config, task)
     k = config.program.samples
     steps = train["steps"]
@@ -244,7 +261,23 @@ def plan(config: RunConfig) -> dict[str, Any]:
         "eval_episodes_per_seed": config.eval.episodes,
         "n_envs": train["n_envs"],
         "algo": train["algo"],
+        "reward": {
+            "preset": _run_reward(config, task).preset,
+            "binning": reward["binning"],
+            "bonus": reward["bonus"],
+            "coef": reward["coef"],
+            "binning_params": reward["binning_params"],
+            "bonus_params": reward["bonus_params"],
+            "task_defaults": task.training.reward.model_dump(exclude_defaults=True),
+        },
     }
+
+
+def _describe_reward(spec: dict[str, Any]) -> str:
+    """One line: binning / bonus, coefficient and params of a job's reward."""
+    params = {**spec["binning_params"], **spec["bonus_params"]}
+    extra = "".join(f" {k}={v}" for k, v in sorted(params.items()))
+    return f"{spec['binning'] or '-'} / {spec['bonus']} coef={spec['coef']:g}{extra}"
 
 
 def _check_baselines(names: list[str]) -> None:
@@ -291,11 +324,12 @@ def run(
     task_obj = get_task(task if isinstance(task, Task) else config.task)
     domain = domain_of(task_obj)
     _check_baselines(config.baselines)
-    config.reward.resolved()  # validates the preset
+    _run_reward(config, task_obj).resolved()  # validates the preset
     if rd is None:
         rd = RunDir.create(config.out, task_obj.name)
         write_text(rd.config_path, dump_config(config))
     say(f"run directory: {rd.path}")
+    say(f"reward: {_describe_reward(_reward_spec(config, task_obj, None))}")
     t0 = time.perf_counter()
     state = rd.state()
 
@@ -501,7 +535,7 @@ def _synthesis_stage(
     """Ask for K programs, or read them back on resume."""
     if "synthesis" in state:
         return _read_candidates(rd, state["synthesis"])
-    _, _, uses_program = config.reward.resolved()
+    _, _, uses_program = _run_reward(config, task).resolved()
     if not uses_program:
         rd.mark("synthesis", [])
         return []
@@ -762,10 +796,11 @@ def train_one(
     _refuse_in_spawned_import()
     task_obj = get_task(task)
     domain = domain_of(task_obj)
-    _, _, uses_program = config.reward.resolved()
+    run_reward = _run_reward(config, task_obj)
+    _, bonus, uses_program = run_reward.resolved()
     if uses_program and not program_source:
-        raise ConfigError(f"reward {config.reward.preset!r} needs a program: pass --program FILE")
-    kind = "reward" if config.reward.resolved()[1] == "llm-reward" else "progress"
+        raise ConfigError(f"reward {run_reward.preset!r} needs a program: pass --program FILE")
+    kind = "reward" if bonus == "llm-reward" else "progress"
     if program_source:
         from pcframework.program import compile_program
 
@@ -797,7 +832,7 @@ def train_one(
         result = executor.map(_job_entry(), [payload], poll=view.poll)[0]
     out: dict[str, Any] = {
         "task": task_obj.name,
-        "reward": config.reward.preset,
+        "reward": run_reward.preset,
         "status": result.get("status"),
         "env_steps": result.get("env_steps"),
         "train_success": result.get("train_success"),

@@ -2,9 +2,20 @@
 
 from __future__ import annotations
 
-from pcframework.domain import Task, TrainingDefaults
+from pcframework.domain import RewardDefaults, Task, TrainingDefaults
 
-__all__ = ["PPO_HYPERPARAMS", "TASKS", "tasks"]
+__all__ = ["PPO_HYPERPARAMS", "REWARD_DEFAULTS", "TASKS", "tasks"]
+
+REWARD_DEFAULTS = RewardDefaults(
+    bonus_params={"inverse-sqrt": {"scope": "episodic"}},
+    note=(
+        "episodic counts; eval success with episodic vs the paper's global counts at the same "
+        "budget: multiroom-n4-s5 0.80 vs 0.00 (250k steps), doorkey-8x8 1.00 vs 0.75 (300k); "
+        "keycorridor-s3r3 0.99 at 2M episodic (global: 0.00 at 250k) "
+        "(docs/benchmarks/learning/README.md)"
+    ),
+)
+"""Every MiniGrid task's reward default: episodic counts (docs/domains/minigrid.md)."""
 
 PPO_HYPERPARAMS: dict[str, float | int] = {
     "n_steps": 256,
@@ -38,6 +49,7 @@ def _task(task_id: str, env_id: str, description: str, total_steps: int, notes: 
             n_envs=16,
             hyperparams=dict(PPO_HYPERPARAMS),
             lambda_bonus=0.01,
+            reward=REWARD_DEFAULTS,
         ),
     )
 
