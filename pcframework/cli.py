@@ -177,7 +177,9 @@ def _set_overrides(items: list[str]) -> dict[str, Any]:
     for item in items:
         key, sep, raw = item.partition("=")
         if not sep or not key.strip():
-            raise ConfigError(f"--set {item!r}: write KEY=VALUE, e.g. reward.bonus_params.scope=global")
+            raise ConfigError(
+                f"--set {item!r}: write KEY=VALUE, e.g. reward.bonus_params.scope=global"
+            )
         try:
             value = tomllib.loads(f"v = {raw.strip()}")["v"]
         except tomllib.TOMLDecodeError:

@@ -753,9 +753,7 @@ def _baseline_program(
         return None, "reward", why
     ok = next((c for c in cands if c.status == "ok"), None)
     if ok is None or ok.source is None:
-        last = next(
-            (a.error for c in cands for a in reversed(c.attempts) if a.error), "no reply"
-        )
+        last = next((a.error for c in cands for a in reversed(c.attempts) if a.error), "no reply")
         why = f"the LLM-written reward did not pass the checks: {' '.join(str(last).split())}"
         write_json(rd.path / "llm-reward" / "error.json", {"error": why})
         return None, "reward", why

@@ -166,8 +166,12 @@ def _problems(
         else:
             valid = [c for c in candidates if c["status"] not in ("rejected", "duplicate")]
             pool = valid or candidates
-            reasons = "; ".join(f"{c['id']}: {_short(c.get('error') or c['status'], 120)}" for c in pool)
-            what = "every candidate failed in training" if valid else "no candidate passed the checks"
+            reasons = "; ".join(
+                f"{c['id']}: {_short(c.get('error') or c['status'], 120)}" for c in pool
+            )
+            what = (
+                "every candidate failed in training" if valid else "no candidate passed the checks"
+            )
             error = f"no candidate was selected: {what} ({reasons})"
     problems = [error] if error else []
     for b in baselines:

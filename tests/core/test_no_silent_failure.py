@@ -114,12 +114,14 @@ def test_no_candidate_passing_the_checks_exits_1_with_the_reason(domain, tmp_pat
 
 def test_pcf_run_at_module_level_without_a_main_guard_is_refused(tmp_path):
     script = tmp_path / "unguarded.py"
+    out = str(tmp_path / "runs")
     script.write_text(
         "import pcframework as pcf\n"
         "from pcframework.config import RunConfig\n"
-        "cfg = RunConfig.model_validate({'out': %r, 'workers': 1, 'program': {'samples': 1},"
-        " 'training': {'steps': 64, 'n_envs': 1}, 'eval': {'seeds': 1, 'episodes': 1}})\n"
-        "pcf.run('minigrid/doorkey-5x5', cfg)\n" % str(tmp_path / "runs")
+        f"cfg = RunConfig.model_validate({{'out': {out!r}, 'workers': 1,"
+        " 'program': {'samples': 1}, 'training': {'steps': 64, 'n_envs': 1},"
+        " 'eval': {'seeds': 1, 'episodes': 1}})\n"
+        "pcf.run('minigrid/doorkey-5x5', cfg)\n"
     )
     env = dict(os.environ, PCF_NO_PROGRESS="1")
     proc = subprocess.run(
@@ -128,5 +130,5 @@ def test_pcf_run_at_module_level_without_a_main_guard_is_refused(tmp_path):
     assert proc.returncode != 0
     last = proc.stderr.strip().splitlines()[-1]
     assert last.startswith("pcframework.errors.ConfigError: the script that calls pcf.run()")
-    assert "if __name__ == \"__main__\":" in last
+    assert 'if __name__ == "__main__":' in last
     assert len(list((tmp_path / "runs").glob("*/*/*"))) == 1  # no run started by a worker

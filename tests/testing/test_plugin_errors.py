@@ -198,7 +198,10 @@ def test_pcf_plugins_loads_only_the_named_ones(
 @pytest.fixture
 def twins(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
     """Two distributions registering the same domain name 'kittwin'."""
-    for dist, module in (("pcf-kit-twin-a", "pcf_kit_twin_a"), ("pcf-kit-twin-b", "pcf_kit_twin_b")):
+    for dist, module in (
+        ("pcf-kit-twin-a", "pcf_kit_twin_a"),
+        ("pcf-kit-twin-b", "pcf_kit_twin_b"),
+    ):
         make_dist(
             tmp_path,
             dist,
