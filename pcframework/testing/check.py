@@ -60,6 +60,10 @@ class CheckReport:
         states_checked: Number of snapshots checked per task.
         trained: Per task, the fresh-seed evaluation after the short training
             (``check_domain(train_steps=...)``), when it ran and passed.
+        warnings: ``(task, message)`` pairs for what ``pcf run`` works around: a reply
+            synthesis rejects as degenerate while another reply of the task passes (the
+            replay model then moves on to the next reply). When every reply is
+            degenerate, each is a problem instead.
     """
 
     domain: str
@@ -68,6 +72,7 @@ class CheckReport:
     skipped: list[tuple[str, str]] = field(default_factory=list)
     states_checked: dict[str, int] = field(default_factory=dict)
     trained: dict[str, dict[str, Any]] = field(default_factory=dict)
+    warnings: list[tuple[str, str]] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -88,6 +93,7 @@ class CheckReport:
         """The summary line followed by one line per problem."""
         lines = [self.summary()]
         lines += [f"{task}: {message}" for task, message in self.problems]
+        lines += [f"{task}: warning: {message}" for task, message in self.warnings]
         return "\n".join(lines)
 
     def raise_for_problems(self) -> CheckReport:
@@ -834,6 +840,7 @@ def _check_replies(
         return None
     good: str | None = None
     probes: list[dict[str, Any]] | None = None
+    degenerate: list[str] = []
     for index, reply in enumerate(replies, start=1):
         label = f"reference reply {index} ({reply.note or 'no note'})"
         if not reply.label.strip():
@@ -865,10 +872,15 @@ def _check_replies(
                 probes = stages.probe_states(domain, task)
             problem = stages.degenerate_problem(program, probes)
             if problem:
-                found.add(f"{label} {problem}")
+                degenerate.append(f"{label} {problem}")
             stages.check_reads(label, reply.text, functions, states, compiler, found.add)
             if problem is None and good is None:
                 good = getattr(program, "source", None)
+    for line in degenerate:  # a problem only when pcf run would get no candidate at all
+        if good is None:
+            found.add(line)
+        else:
+            found.report.warnings.append((found.task, line))
     return good
 
 

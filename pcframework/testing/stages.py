@@ -229,8 +229,8 @@ def _short_hyperparams(algo: str, hyper: dict[str, Any], steps: int, n_envs: int
         if name == "PPO":
             out["batch_size"] = min(int(out.get("batch_size", 64)), n_steps * n_envs)
             out["n_epochs"] = 1
-    else:
-        out["learning_starts"] = min(int(out.get("learning_starts", 100)), steps // 2)
+    else:  # collect only: a replay buffer (HER's above all) samples once an episode ended
+        out["learning_starts"] = steps
         out["buffer_size"] = min(int(out.get("buffer_size", 1_000_000)), max(steps * 4, 1000))
         if "batch_size" in out:
             out["batch_size"] = min(int(out["batch_size"]), 64)

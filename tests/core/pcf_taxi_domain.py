@@ -130,3 +130,16 @@ class WrongAlgoTaxi(TaxiDomain):
         (task,) = super().tasks()
         training = task.training.model_copy(update={"algo": "SAC", "hyperparams": {}})
         return [task.model_copy(update={"training": training})]
+
+
+class TwoRepliesTaxi(TaxiDomain):
+    """A good progress reply, then a degenerate one (constant values)."""
+
+    def reference_replies(self, task: Task, kind: str = "progress") -> list[ReferenceReply]:
+        if kind == "reward":
+            return []
+        flat = REPLY.replace(
+            'return (1.0 if state["passenger"] == 4 else 0.0, float(distance_to_target(state)))',
+            "return (1.0, 1.0)",
+        )
+        return [ReferenceReply(text=REPLY, note="taxi"), ReferenceReply(text=flat, note="flat")]

@@ -90,7 +90,9 @@ def test_a_degenerate_reply_is_reported_as_synthesis_would_reject_it(taxi) -> No
         def reference_replies(self, task, kind="progress"):
             return [] if kind == "reward" else [ReferenceReply(text=constant, note="flat")]
 
-    found = messages(check_domain(Constant(), train_steps=0))
+    report = check_domain(Constant(), train_steps=0)
+    found = messages(report)
+    assert report.warnings == []  # no reply passes: pcf run would get no candidate
     assert any(
         m.startswith(
             "reference reply 1 (flat) is rejected by synthesis as degenerate: variable "
@@ -116,3 +118,12 @@ def test_a_training_that_pcf_run_would_fail_is_reported(taxi) -> None:
     (line,) = [m for m in messages(report) if "training through pcf run's job failed" in m]
     assert line.startswith("a 256-step SAC training through pcf run's job failed: ")
     assert report.trained == {}
+
+
+def test_a_degenerate_reply_next_to_a_good_one_is_a_warning(taxi) -> None:
+    report = check_domain(taxi.TwoRepliesTaxi(), train_steps=0)
+    assert report.ok, report.format()
+    ((task, line),) = report.warnings
+    assert task == "taxi-test/taxi"
+    assert line.startswith("reference reply 2 (flat) is rejected by synthesis as degenerate")
+    assert f"{task}: warning: {line}" in report.format()
