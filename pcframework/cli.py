@@ -1,7 +1,11 @@
 """The ``pcf`` command line (typer).
 
-User errors (any :class:`pcframework.errors.PcfError`) print one line on
-stderr and exit with code 2.
+Exit codes (``docs/cli.md``): 0 everything requested was produced; 1 the
+requested result does not exist (training, selection or evaluation failed; the
+reason is one line on stderr and in ``report.json``'s ``error``); 2 a user error
+(a command-line mistake or any :class:`pcframework.errors.PcfError`: one line
+on stderr); 3 the run's result exists but a requested baseline failed; 130
+interrupted.
 """
 
 from __future__ import annotations
@@ -16,7 +20,73 @@ import typer
 
 from pcframework.errors import ConfigError, PcfError, ProgramError
 
+try:  # typer >= 0.20 vendors click as typer._click; older ones use click itself
+    from typer._click import exceptions as _click_exc
+except ImportError:  # pragma: no cover - depends on the installed typer
+    from click import exceptions as _click_exc  # type: ignore[no-redef]
+from typer.core import TyperGroup
+
+
+def _usage_line(exc: Exception) -> str:
+    """One line for a command-line mistake, with "did you mean" where a name is close."""
+    import difflib
+
+    ctx = getattr(exc, "ctx", None)
+    where = f"'{ctx.command_path}'" if ctx is not None else "'pcf'"
+    if isinstance(exc, _click_exc.NoSuchOption):
+        options = []
+        if ctx is not None:
+            for param in ctx.command.params:
+                options += [o for o in getattr(param, "opts", []) if o.startswith("--")]
+        close = difflib.get_close_matches(exc.option_name, options, n=1, cutoff=0.6)
+        hint = f"; did you mean {close[0]}?" if close else f"; see {where[:-1]} --help'"
+        return f"{where[1:-1]}: no such option {exc.option_name}{hint}"
+    text = " ".join(exc.format_message().split()) if hasattr(exc, "format_message") else str(exc)
+    return f"{where[1:-1]}: {text}"
+
+
+class _PcfGroup(TyperGroup):
+    """The ``pcf`` group: every user error is one line on stderr with exit code 2.
+
+    Command-line mistakes (unknown or misspelt option, missing argument, bad
+    value: click's ``UsageError`` family) and :class:`~pcframework.errors.PcfError`
+    alike; an exit code a command raises (``typer.Exit``) becomes the process's.
+    """
+
+    def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:  # noqa: D102
+        try:
+            rv = super().main(*args, standalone_mode=False, **kwargs)
+        except _click_exc.NoArgsIsHelpError as exc:
+            if not standalone_mode:
+                raise
+            exc.show()
+            sys.exit(0)
+        except _click_exc.UsageError as exc:
+            if not standalone_mode:
+                raise
+            _echo_err(_usage_line(exc))
+            sys.exit(EXIT_USER_ERROR)
+        except PcfError as exc:
+            if not standalone_mode:
+                raise
+            _echo_err(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+            sys.exit(EXIT_USER_ERROR)
+        except _click_exc.ClickException as exc:  # a file error and the like
+            if not standalone_mode:
+                raise
+            _echo_err(" ".join(exc.format_message().split()))
+            sys.exit(exc.exit_code or 1)
+        except typer.Abort:
+            if not standalone_mode:
+                raise
+            sys.exit(1)
+        if not standalone_mode:
+            return rv
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
 app = typer.Typer(
+    cls=_PcfGroup,
     name="pcf",
     help="pcframework: automated rewards from LLM-generated progress functions.",
     no_args_is_help=True,
@@ -38,8 +108,23 @@ OutOpt = Annotated[str | None, typer.Option("--out", help="root folder of run di
 ConfigOpt = Annotated[Path | None, typer.Option("--config", help="TOML run config")]
 ExecutorOpt = Annotated[str | None, typer.Option("--executor", help="local | ray")]
 RewardOpt = Annotated[str | None, typer.Option("--reward", help="reward preset")]
+SetOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--set",
+        help="KEY=VALUE config override, repeatable, e.g. reward.bonus_params.scope=global",
+    ),
+]
 BinningOpt = Annotated[str | None, typer.Option("--binning", help="binning strategy name")]
 BonusOpt = Annotated[str | None, typer.Option("--bonus", help="bonus strategy name")]
+
+
+EXIT_NO_RESULT = 1
+"""Exit code when the requested result does not exist (training, evaluation or selection failed)."""
+EXIT_USER_ERROR = 2
+"""Exit code of a user error: a command-line mistake, a bad config, task name or program."""
+EXIT_BASELINE_FAILED = 3
+"""Exit code when the run's own result exists but a requested baseline failed."""
 
 
 def _echo_err(msg: str) -> None:
@@ -79,8 +164,28 @@ def _config(
         "reward.binning": binning,
         "reward.bonus": bonus,
     }
+    overrides.update(_set_overrides(more.pop("set", None) or []))
     overrides.update(more)
     return load_config(config, overrides)
+
+
+def _set_overrides(items: list[str]) -> dict[str, Any]:
+    """``--set KEY=VALUE`` pairs; VALUE is read as a TOML value, else taken as text."""
+    import tomllib
+
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(
+                f"--set {item!r}: write KEY=VALUE, e.g. reward.bonus_params.scope=global"
+            )
+        try:
+            value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()
+        out[key.strip()] = value
+    return out
 
 
 # -- discovery ----------------------------------------------------------------
@@ -236,6 +341,7 @@ def train(
     config: ConfigOpt = None,
     coef: Annotated[float | None, typer.Option("--coef", help="bonus coefficient lambda")] = None,
     no_eval: Annotated[bool, typer.Option("--no-eval", help="skip fresh-seed evaluation")] = False,
+    set_: SetOpt = None,
 ) -> None:
     """Train one policy on TASK with a given program and reward."""
     from pcframework.pipeline import train_one
@@ -250,7 +356,7 @@ def train(
         seeds=seeds,
         seed=seed,
         out=out,
-        **{"reward.coef": coef},
+        **{"reward.coef": coef, "set": set_},
     )
     source = _read_program(program) if program is not None else None
     run_dir, result = train_one(
@@ -260,7 +366,11 @@ def train(
     if result.get("status") != "ok":
         _echo_err(f"training failed: {result.get('error')}")
         typer.echo(str(run_dir))
-        raise typer.Exit(1)
+        raise typer.Exit(EXIT_NO_RESULT)
+    if result.get("eval_status", "ok") != "ok":
+        _echo_err(" ".join(str(result.get("error")).split()))
+        typer.echo(str(run_dir))
+        raise typer.Exit(EXIT_NO_RESULT)
     typer.echo(str(run_dir))
 
 
@@ -300,6 +410,7 @@ def run_cmd(
     dry_run: Annotated[
         bool, typer.Option("--dry-run", help="print config and budget only")
     ] = False,
+    set_: SetOpt = None,
 ) -> None:
     """The main job: sample K programs, train, select, evaluate on fresh seeds, report."""
     from pcframework.config import dump_config
@@ -307,7 +418,7 @@ def run_cmd(
 
     if resume is not None:
         result = run(resume=resume, progress=_tty(), log=typer.echo)
-        typer.echo(str(result.run_dir / "report.md"))
+        _say_results(result)
         return
     if task is None and config is None:
         raise ConfigError("name a task, e.g. 'pcf run minigrid/doorkey-8x8'")
@@ -332,25 +443,37 @@ def run_cmd(
             "workers": workers,
             "ray_address": address,
             "eval.episodes": episodes,
+            "set": set_,
         },
     )
     if dry_run:
+        budget = plan(cfg)  # a bad task or baseline fails here, before anything is printed
         typer.echo(dump_config(cfg))
-        typer.echo(json.dumps(plan(cfg), indent=2))
+        typer.echo(json.dumps(budget, indent=2))
         return
     result = run(config=cfg, progress=_tty(), log=typer.echo)
-    sel = result.report.get("selected") or {}
-    if sel and sel.get("eval_success_mean") is None:
-        typer.echo(f"selected {sel['id']}: evaluation failed: {sel.get('error')}")
-    elif sel:
+    _say_results(result)
+
+
+def _say_results(result: Any) -> None:
+    """Print a run's results; what it could not produce goes to stderr and sets the exit code."""
+    report = result.report
+    sel = report.get("selected") or {}
+    if sel and sel.get("eval_success_mean") is not None:
         typer.echo(
             f"selected {sel['id']}: eval success {sel['eval_success_mean']:.2f} "
             f"± {sel['eval_success_std']:.2f} over {len(sel['eval_seeds'])} fresh seeds"
         )
-    for b in result.report.get("baselines", []):
+    for b in report.get("baselines", []):
         if b.get("eval_success_mean") is not None:
             typer.echo(f"baseline {b['name']}: eval success {b['eval_success_mean']:.2f}")
     typer.echo(str(result.run_dir / "report.md"))
+    for problem in report.get("problems") or []:
+        _echo_err(problem)
+    if report.get("error"):
+        raise typer.Exit(EXIT_NO_RESULT)
+    if report.get("problems"):
+        raise typer.Exit(EXIT_BASELINE_FAILED)
 
 
 @app.command("eval")
@@ -429,27 +552,16 @@ def new_domain(
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Entry point of the ``pcf`` console script."""
+    """Entry point of the ``pcf`` console script (exit codes: see ``docs/cli.md``)."""
     os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
     try:
-        app(args=argv, standalone_mode=False)
-    except PcfError as exc:
-        _echo_err(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
-        sys.exit(2)
+        app(args=argv, prog_name="pcf")
+    except SystemExit as exc:
+        if exc.code not in (0, None):  # success returns, as a function called from Python does
+            raise
     except KeyboardInterrupt:
         _echo_err("interrupted; resume with 'pcf run --resume RUN_DIR'")
         sys.exit(130)
-    except typer.Exit as exc:
-        sys.exit(exc.exit_code)
-    except Exception as exc:  # click usage errors and the like
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
-            exc.show()
-            sys.exit(2)
-        if isinstance(exc, click.exceptions.Abort):
-            sys.exit(1)
-        raise
 
 
 if __name__ == "__main__":

@@ -21,7 +21,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pcframework.config import REWARD_PRESETS, RunConfig, dump_config, load_config
+from pcframework.config import (
+    REWARD_PRESETS,
+    RewardConfig,
+    RunConfig,
+    dump_config,
+    load_config,
+    with_task_defaults,
+)
 from pcframework.domain import Domain, Task
 from pcframework.errors import ConfigError, RunDirError
 from pcframework.registry import domain_of, get_task
@@ -93,8 +100,18 @@ def _training_settings(config: RunConfig, task: Task) -> dict[str, Any]:
     }
 
 
+def _run_reward(config: RunConfig, task: Task) -> RewardConfig:
+    """The run's own reward settings: the task's reward defaults under the user's."""
+    return with_task_defaults(config.reward, task.training.reward)
+
+
 def _reward_spec(config: RunConfig, task: Task, preset: str | None) -> dict[str, Any]:
-    rc = config.reward if preset is None else config.reward.model_copy(update={"preset": preset})
+    """The reward of a job: the run's own (``preset=None``), or a baseline preset as it is."""
+    rc = (
+        _run_reward(config, task)
+        if preset is None
+        else config.reward.model_copy(update={"preset": preset})
+    )
     if preset is not None:  # a baseline uses its preset as it is, not the run's overrides
         rc = rc.model_copy(update={"binning": None, "bonus": None})
     binning, bonus, uses_program = rc.resolved()
@@ -223,7 +240,7 @@ def plan(config: RunConfig) -> dict[str, Any]:
 
     task = get_task(config.task)
     _check_baselines(config.baselines)
-    config.reward.resolved()
+    reward = _reward_spec(config, task, None)
     train = _training_settings(config, task)
     k = config.program.samples
     steps = train["steps"]
@@ -247,7 +264,23 @@ def plan(config: RunConfig) -> dict[str, Any]:
         "eval_episodes_per_seed": config.eval.episodes,
         "n_envs": train["n_envs"],
         "algo": train["algo"],
+        "reward": {
+            "preset": _run_reward(config, task).preset,
+            "binning": reward["binning"],
+            "bonus": reward["bonus"],
+            "coef": reward["coef"],
+            "binning_params": reward["binning_params"],
+            "bonus_params": reward["bonus_params"],
+            "task_defaults": task.training.reward.model_dump(exclude_defaults=True),
+        },
     }
+
+
+def _describe_reward(spec: dict[str, Any]) -> str:
+    """One line: binning / bonus, coefficient and params of a job's reward."""
+    params = {**spec["binning_params"], **spec["bonus_params"]}
+    extra = "".join(f" {k}={v}" for k, v in sorted(params.items()))
+    return f"{spec['binning'] or '-'} / {spec['bonus']} coef={spec['coef']:g}{extra}"
 
 
 def _check_baselines(names: list[str]) -> None:
@@ -279,6 +312,7 @@ def run(
     Returns:
         The run directory and report.
     """
+    _refuse_in_spawned_import()
     say = log or (lambda _msg: None)
     if resume is not None:
         rd = RunDir.open(resume)
@@ -293,11 +327,12 @@ def run(
     task_obj = get_task(task if isinstance(task, Task) else config.task)
     domain = domain_of(task_obj)
     _check_baselines(config.baselines)
-    config.reward.resolved()  # validates the preset
+    _run_reward(config, task_obj).resolved()  # validates the preset
     if rd is None:
         rd = RunDir.create(config.out, task_obj.name)
         write_text(rd.config_path, dump_config(config))
     say(f"run directory: {rd.path}")
+    say(f"reward: {_describe_reward(_reward_spec(config, task_obj, None))}")
     t0 = time.perf_counter()
     state = rd.state()
 
@@ -375,12 +410,14 @@ def run(
         late = [b for b in config.baselines if REWARD_PRESETS[b]["uses_program"]]
         late_payloads = []
         for b in late:
-            source, kind = _baseline_program(b, rd, config, task_obj, domain, candidates, selected)
-            if source is None:
-                results[f"baseline-{b}"] = {
-                    "status": "failed",
-                    "error": "no valid program for this baseline",
-                }
+            source, kind, why = _baseline_program(
+                b, rd, config, task_obj, domain, candidates, selected
+            )
+            if source is None:  # recorded where the report and a resume read it
+                failed = {"status": "failed", "job_id": f"baseline-{b}", "error": why}
+                write_json(rd.job_dir(f"baseline-{b}") / "result.json", failed)
+                results[f"baseline-{b}"] = failed
+                say(f"baseline {b} failed: {why}")
                 continue
             late_payloads.append(
                 _payload(
@@ -438,6 +475,26 @@ def run(
     return RunResult(run_dir=rd.path, report=report)
 
 
+def _refuse_in_spawned_import() -> None:
+    """End a spawned worker that is importing a script which calls ``pcf.run`` unguarded.
+
+    Training jobs run in spawned processes, which import the main script again
+    (as ``__mp_main__``). A script calling :func:`run` at module level, without
+    ``if __name__ == "__main__":``, would start a whole new run in every worker;
+    the worker exits at once with
+    :data:`~pcframework.train.executors.UNGUARDED_MAIN_EXIT` and the parent's
+    executor raises a :class:`~pcframework.errors.ConfigError` saying so.
+    """
+    import multiprocessing
+
+    if getattr(multiprocessing.current_process(), "_inheriting", False):
+        import os
+
+        from pcframework.train.executors import UNGUARDED_MAIN_EXIT
+
+        os._exit(UNGUARDED_MAIN_EXIT)
+
+
 def _train_seed(master: int, index: int) -> int:
     from pcframework.train.evaluate import training_seed
 
@@ -481,7 +538,7 @@ def _synthesis_stage(
     """Ask for K programs, or read them back on resume."""
     if "synthesis" in state:
         return _read_candidates(rd, state["synthesis"])
-    _, _, uses_program = config.reward.resolved()
+    _, _, uses_program = _run_reward(config, task).resolved()
     if not uses_program:
         rd.mark("synthesis", [])
         return []
@@ -673,13 +730,20 @@ def _baseline_program(
     candidates: list[dict[str, Any]],
     selected: dict[str, Any] | None,
 ) -> tuple[str | None, str]:
-    """The program a baseline trains with: the selected one, or an LLM reward."""
+    """The program a baseline trains with: the selected one, or an LLM reward.
+
+    Returns:
+        ``(source, kind, reason)``: ``source`` is ``None`` when there is no
+        program, and ``reason`` then says why, on one line.
+    """
     if name != "llm-reward":
         chosen = selected or next((c for c in candidates if c["status"] == "ok"), None)
-        return (chosen["source"] if chosen else None), "progress"
+        if chosen is None:
+            return None, "progress", "no progress program passed the checks, so it has none"
+        return chosen["source"], "progress", ""
     path = rd.path / "llm-reward" / "reward.py"
     if path.is_file():
-        return path.read_text(encoding="utf-8"), "reward"
+        return path.read_text(encoding="utf-8"), "reward", ""
     try:
         cands, _ = ask_for_programs(
             task,
@@ -691,13 +755,18 @@ def _baseline_program(
             ledger_path=rd.path / "llm" / "ledger.jsonl",
         )
     except Exception as exc:  # noqa: BLE001 - a baseline's failure is recorded, not fatal
-        write_json(rd.path / "llm-reward" / "error.json", {"error": str(exc)})
-        return None, "reward"
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        why = f"no LLM-written reward: {first}"
+        write_json(rd.path / "llm-reward" / "error.json", {"error": why})
+        return None, "reward", why
     ok = next((c for c in cands if c.status == "ok"), None)
     if ok is None or ok.source is None:
-        return None, "reward"
+        last = next((a.error for c in cands for a in reversed(c.attempts) if a.error), "no reply")
+        why = f"the LLM-written reward did not pass the checks: {' '.join(str(last).split())}"
+        write_json(rd.path / "llm-reward" / "error.json", {"error": why})
+        return None, "reward", why
     write_text(path, ok.source)
-    return ok.source, "reward"
+    return ok.source, "reward", ""
 
 
 def _replies(domain: Domain, task: Task, kind: str) -> list[Any]:
@@ -730,12 +799,14 @@ def train_one(
     Returns:
         The run directory and the ``train.json`` content.
     """
+    _refuse_in_spawned_import()
     task_obj = get_task(task)
     domain = domain_of(task_obj)
-    _, _, uses_program = config.reward.resolved()
+    run_reward = _run_reward(config, task_obj)
+    _, bonus, uses_program = run_reward.resolved()
     if uses_program and not program_source:
-        raise ConfigError(f"reward {config.reward.preset!r} needs a program: pass --program FILE")
-    kind = "reward" if config.reward.resolved()[1] == "llm-reward" else "progress"
+        raise ConfigError(f"reward {run_reward.preset!r} needs a program: pass --program FILE")
+    kind = "reward" if bonus == "llm-reward" else "progress"
     if program_source:
         from pcframework.program import compile_program
 
@@ -767,7 +838,7 @@ def train_one(
         result = executor.map(_job_entry(), [payload], poll=view.poll)[0]
     out: dict[str, Any] = {
         "task": task_obj.name,
-        "reward": config.reward.preset,
+        "reward": run_reward.preset,
         "status": result.get("status"),
         "env_steps": result.get("env_steps"),
         "train_success": result.get("train_success"),
@@ -778,7 +849,10 @@ def train_one(
 
         ev = dict(payload, kind="eval", eval_seeds=eval_seeds(config.seed, config.eval.seeds))
         er = executor.map(_job_entry(), [ev])[0]
+        out["eval_status"] = er.get("status")
         out["eval_success_mean"] = er.get("mean")
         out["eval_success_std"] = er.get("std")
+        if er.get("status") != "ok":
+            out["error"] = f"evaluation failed: {er.get('error') or 'no result'}"
     write_json(rd.path / "train.json", out)
     return rd.path, out
