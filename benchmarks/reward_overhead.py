@@ -35,8 +35,10 @@ Configurations:
   that scans the grid (has key, door open, three Manhattan distances).
 - ``wrapper+sandbox:<reply>``: a hand-written reference reply of pcf-minigrid
   compiled by the sandbox and run on ``domain.snapshot`` at every step (memo off).
-- ``wrapper+memo:<reply>``: the same program as ``pcf run`` calls it: memoized on the
-  state fields it reads (``pcframework.program.memo``), with the domain's fingerprint.
+- ``wrapper+memo:<reply>``: the same program memoized on the state fields it reads
+  (``pcframework.program.memo``), with the domain's fingerprint, misses in process.
+- ``wrapper+guarded:<reply>``: as ``pcf run`` calls it: memoized, and every miss in the
+  job's guarded worker process (``pcframework.program.worker.GuardedProgram``).
 
 FetchPush (8 envs, PPO MultiInputPolicy, n_steps 128, batch 256) runs the same way
 (plain vs a sandboxed reference reply, memo off and on) when the MuJoCo plugin works;
@@ -148,6 +150,7 @@ def minigrid_suite(reply_names: list[str]) -> Suite:
     try:
         import pcframework as pcf
         from pcframework.jobs import ProgressOf
+        from pcframework.program.worker import GuardedProgram
         from pcframework.registry import domain_of
 
         task = pcf.get_task("minigrid/doorkey-8x8")
@@ -175,6 +178,14 @@ def minigrid_suite(reply_names: list[str]) -> Suite:
             configs[f"wrapper+memo:{wanted}"] = (
                 lambda domain=domain, task=task, program=program: ProgressOf(
                     domain, task, program, memoize=True
+                ),
+                variables,
+                "factory",
+            )
+            # what pcf run does now: memoized, misses in the job's guarded worker
+            configs[f"wrapper+guarded:{wanted}"] = (
+                lambda domain=domain, task=task, program=program: ProgressOf(
+                    domain, task, GuardedProgram(program), memoize=True
                 ),
                 variables,
                 "factory",
@@ -526,6 +537,7 @@ def fetch_suite(reply: str) -> Suite | None:
         return None
 
     from pcframework.jobs import ProgressOf
+    from pcframework.program.worker import GuardedProgram
 
     variables = list(program.variables)
     return Suite(
@@ -540,6 +552,11 @@ def fetch_suite(reply: str) -> Suite | None:
             ),
             f"wrapper+memo:{reply}": (
                 lambda: ProgressOf(domain, task, program, memoize=True),
+                variables,
+                "factory",
+            ),
+            f"wrapper+guarded:{reply}": (
+                lambda: ProgressOf(domain, task, GuardedProgram(program), memoize=True),
                 variables,
                 "factory",
             ),
