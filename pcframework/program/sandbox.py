@@ -1303,7 +1303,21 @@ def _short(text: str, limit: int = 200) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-def _runtime_error(exc: BaseException, state: Mapping[str, Any]) -> ProgramError:
+def _did_you_mean(name: str, scope: Mapping[str, Any]) -> str:
+    """``"; did you mean 'x'?"`` for the closest public name of ``scope`` (and builtins)."""
+    import difflib
+
+    names = [k for k in scope if not k.startswith("_")]
+    builtins = scope.get("__builtins__")
+    if isinstance(builtins, Mapping):
+        names += [k for k in builtins if not k.startswith("_")]
+    close = difflib.get_close_matches(name, names, n=1, cutoff=0.6)
+    return f"; did you mean {close[0]!r}?" if close else ""
+
+
+def _runtime_error(
+    exc: BaseException, state: Mapping[str, Any], scope: Mapping[str, Any] | None = None
+) -> ProgramError:
     line = _program_line(exc)
     if isinstance(exc, _BudgetExceeded):
         return ProgramBudgetError(exc.message, line)
@@ -1328,6 +1342,8 @@ def _runtime_error(exc: BaseException, state: Mapping[str, Any]) -> ProgramError
     ):
         keys = ", ".join(sorted(str(k) for k in state)[:20])
         detail = f"{detail} (state keys: {keys})"
+    if isinstance(exc, NameError) and type(exc.name) is str and scope is not None:
+        detail = f"{detail}{_did_you_mean(exc.name, scope)}"
     return ProgramRuntimeError(f"{name}: {detail}" if detail else name, line)
 
 
@@ -1511,7 +1527,7 @@ class Program:
         try:
             out = self._fn(snap)
         except (_Stop, Exception) as exc:
-            raise _runtime_error(exc, state) from None
+            raise _runtime_error(exc, state, rt.globals) from None
         finally:
             _ACTIVE[0] = previous
             if rt.keep:

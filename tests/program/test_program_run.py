@@ -155,6 +155,31 @@ def test_key_error_lists_state_keys():
 
 
 @pytest.mark.parametrize(
+    ("call", "suggestion"),
+    [
+        ("path_distanse(state, (1, 1))", "did you mean 'path_distance'?"),
+        ("find_objekt(state, 'key')", "did you mean 'find_object'?"),
+        ("lenn(state['grid'])", "did you mean 'len'?"),
+        ("zzz_unknown(1)", None),
+    ],
+)
+def test_a_misspelt_name_suggests_the_helper_or_builtin(call, suggestion):
+    src = (
+        'VARIABLES = [{"name": "n", "direction": "increasing"}]\n'
+        "def progress(state):\n"
+        f"    return (float({call}),)\n"
+    )
+    with pytest.raises(ProgramRuntimeError) as info:
+        compile_program(src, HELPERS)(make_state())
+    text = str(info.value)
+    assert text.startswith("line 3: NameError: name ") and "\n" not in text
+    if suggestion is None:
+        assert "did you mean" not in text
+    else:
+        assert text.endswith(suggestion)
+
+
+@pytest.mark.parametrize(
     ("ret", "fragment"),
     [
         ("(1.0, 2.0)", "returned 2 values but 1 are declared"),
