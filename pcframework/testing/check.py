@@ -312,10 +312,13 @@ def _check_task(
     source = _check_replies(
         domain, task, found, compiler, functions, states, require_replies, train_steps is not None
     )
-    if train_steps is None or compiler is None:
+    if train_steps is None:
         return
     from pcframework.testing import stages
 
+    stages.check_helper_reads(functions or {}, states, found.add)
+    if compiler is None:
+        return
     stages.check_reward_replies(domain, task, functions, states, compiler, found.add)
     if train_steps > 0 and states:
         evaluation = stages.check_short_training(domain, task, source, train_steps, seed, found.add)

@@ -29,6 +29,7 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 __all__ = [
+    "check_helper_reads",
     "check_reads",
     "check_reward_replies",
     "check_short_training",
@@ -126,6 +127,50 @@ def _recording_helpers(
     return out, seen
 
 
+def _undeclared(
+    functions: Mapping[str, Callable[..., Any]], seen: Mapping[str, set[str]], add: Add
+) -> None:
+    """Report every field a helper was seen reading that its ``@reads`` does not declare."""
+    from pcframework.program.reads import helper_reads
+
+    for name, fields in sorted(seen.items()):
+        declared = helper_reads(functions[name])
+        if declared is None:
+            continue  # no declaration: memoization is off for programs that call it
+        for field in sorted(f for f in fields if isinstance(f, str) and f not in declared):
+            add(
+                f"helper {name!r} reads state field {field!r} that its @reads does not declare "
+                f"(declared: {sorted(declared)}); add it to @reads"
+            )
+
+
+def check_helper_reads(
+    functions: Mapping[str, Callable[..., Any]], states: Sequence[dict[str, Any]], add: Add
+) -> None:
+    """Call each helper that takes only the state on real states and check its ``@reads``.
+
+    Covers helpers no reference reply calls. A helper with other required
+    arguments is checked through the replies that call it (:func:`check_reads`).
+    """
+    from pcframework.program.reads import helper_reads
+
+    wrapped, seen = _recording_helpers(functions)
+    for name in sorted(seen):
+        if helper_reads(functions[name]) is None:
+            continue
+        params = list(inspect.signature(functions[name]).parameters.values())[1:]
+        if any(
+            p.default is p.empty and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD) for p in params
+        ):
+            continue
+        for state in states:
+            try:
+                wrapped[name](copy.deepcopy(state))
+            except Exception:  # noqa: BLE001 - a helper may refuse some states; reads still count
+                pass
+    _undeclared(functions, seen, add)
+
+
 def check_reads(
     label: str,
     text: str,
@@ -135,7 +180,7 @@ def check_reads(
     add: Add,
 ) -> None:
     """Check ``@reads`` with one reply on real states (see the module docstring)."""
-    from pcframework.program.reads import helper_reads, state_reads
+    from pcframework.program.reads import state_reads
 
     wrapped, seen = _recording_helpers(functions)
     try:
@@ -147,15 +192,7 @@ def check_reads(
             program(copy.deepcopy(state))
         except Exception:  # noqa: BLE001 - reported by the output check
             break
-    for name, fields in sorted(seen.items()):
-        declared = helper_reads(functions[name])
-        if declared is None:
-            continue  # no declaration: memoization is off for programs that call it
-        for field in sorted(f for f in fields if isinstance(f, str) and f not in declared):
-            add(
-                f"helper {name!r} reads state field {field!r} that its @reads does not declare "
-                f"(declared: {sorted(declared)}); add it to @reads"
-            )
+    _undeclared(functions, seen, add)
     entry = getattr(program, "entry", "progress")
     reads = state_reads(getattr(program, "source", text), entry, functions)
     if reads is None:

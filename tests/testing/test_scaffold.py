@@ -55,6 +55,11 @@ def test_the_skeleton_has_every_part_of_a_plugin(tmp_path: Path) -> None:
         "gridworld": "pcf_gridworld.domain:GridworldDomain"
     }
     assert meta["tool"]["setuptools"]["package-data"] == {"pcf_gridworld": ["replies/*/*.md"]}
+    assert meta["project"]["optional-dependencies"]["test"] == ["pytest>=7"]
+    assert (
+        '@reads("pole_angle", "pole_angular_velocity")'
+        in (root / "pcf_gridworld/features.py").read_text()
+    )
     reply = (root / "pcf_gridworld/replies/balance/01-upright-and-centered.md").read_text()
     assert reply.startswith("Hand-written reference reply")
     for path in root.rglob("*"):
@@ -86,6 +91,27 @@ def test_the_skeleton_domain_passes_check_domain_without_installing(
         assert report.tasks == ["kit_unit_probe/balance"]
     finally:
         for name in [m for m in sys.modules if m.startswith("pcf_kit_unit_probe")]:
+            del sys.modules[name]
+
+
+def test_a_wrong_reads_declaration_in_the_skeleton_is_caught(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    root = write_domain_skeleton("kit_reads_probe", tmp_path)
+    features = root / "pcf_kit_reads_probe/features.py"
+    text = features.read_text()
+    features.write_text(
+        text.replace('@reads("pole_angle", "pole_angular_velocity")', '@reads("pole_angle")')
+    )
+    monkeypatch.syspath_prepend(str(root))
+    try:
+        module = importlib.import_module("pcf_kit_reads_probe.domain")
+        report = check_domain(module.KitReadsProbeDomain(), train_steps=0)
+        assert not report.ok
+        text = report.format()
+        assert "falling_speed" in text and "pole_angular_velocity" in text
+    finally:
+        for name in [m for m in sys.modules if m.startswith("pcf_kit_reads_probe")]:
             del sys.modules[name]
 
 
