@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pcf_minigrid.domain import MiniGridDomain
 
-from pcframework.domain import ReferenceReply, Task
+from pcframework.domain import FeatureLibrary, ReferenceReply, Task
 
 GOOD = """This is a hand-written reference reply for tests.
 
@@ -39,6 +39,38 @@ def progress(state):
 """
 
 
+# Passes the smoke test, then hangs in C once an episode runs long (a time bomb).
+HANGS_IN_TRAINING = """This is a hand-written reference reply for tests: it hangs mid-training.
+
+```python
+VARIABLES = [
+    {"name": "steps", "direction": "increasing"},
+    {"name": "heading", "direction": "increasing"},
+]
+
+def progress(state):
+    wait = stall_after(state["step_count"], 40)
+    return (float(state["step_count"]) + wait, float(state["agent_dir"]))
+```
+"""
+
+
+def stall_after(step_count: int, limit: int) -> float:
+    """Test helper: 0.0, until ``step_count`` passes ``limit``; then it blocks in C (sleeps).
+
+    It stands for a hole in the sandbox: work inside one C call that no tick sees.
+
+    Args:
+        step_count: The episode's step count.
+        limit: The step count after which it blocks.
+    """
+    if step_count > limit:
+        import time
+
+        time.sleep(3600)
+    return 0.0
+
+
 class ScriptedMiniGrid(MiniGridDomain):
     """MiniGrid whose replay replies are the given list."""
 
@@ -66,6 +98,11 @@ class ScriptedMiniGrid(MiniGridDomain):
 
     def reference_replies(self, task: Task, kind: str = "progress") -> list[ReferenceReply]:
         return [ReferenceReply(text=r, note=f"scripted-{i}") for i, r in enumerate(self._replies)]
+
+    def feature_library(self, task: Task) -> FeatureLibrary:
+        """MiniGrid's helpers plus :func:`stall_after`."""
+        base = super().feature_library(task)
+        return FeatureLibrary([*base.functions.values(), stall_after])
 
 
 class _EvalSeedsBreak:

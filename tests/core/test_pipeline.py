@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
-from pcf_test_domain import FAILS_IN_TRAINING, GOOD, ScriptedMiniGrid
+from pcf_test_domain import FAILS_IN_TRAINING, GOOD, HANGS_IN_TRAINING, ScriptedMiniGrid
 
 import pcframework as pcf
 from pcframework.config import RunConfig
@@ -100,6 +100,25 @@ def test_a_candidate_that_fails_in_training_is_recorded_and_the_run_completes(tm
     cands = {c["id"]: c for c in result.report["candidates"]}
     assert cands["c0"]["status"] == "failed"
     assert "line" in cands["c0"]["error"] and "division" in cands["c0"]["error"].lower()
+    assert cands["c1"]["status"] == "ok"
+    assert result.report["selected"]["id"] == "c1"
+
+
+def test_a_program_that_hangs_mid_training_fails_its_candidate_within_the_limit(tmp_path, scripted):
+    task = scripted([HANGS_IN_TRAINING, GOOD])
+    cfg = tiny_config(
+        tmp_path,
+        program={"samples": 2, "probe_episodes": 2, "probe_steps": 16, "call_timeout_s": 1.0},
+    )
+    t0 = time.monotonic()
+    result = pcf.run(task, cfg)
+    assert time.monotonic() - t0 < 600
+    cands = {c["id"]: c for c in result.report["candidates"]}
+    assert cands["c0"]["status"] == "failed"
+    error = cands["c0"]["error"]
+    assert "\n" not in error
+    assert error.startswith("program c0: call ")
+    assert "did not finish within the 1 s wall-clock limit (training stopped at env step" in error
     assert cands["c1"]["status"] == "ok"
     assert result.report["selected"]["id"] == "c1"
 
