@@ -54,6 +54,7 @@ Run::
 from __future__ import annotations
 
 import argparse
+import os
 import random
 import statistics
 import time
@@ -303,16 +304,43 @@ def build_venv(suite: Suite, spec: Any, coef: float, clock: Clock | None = None)
     return wrapped, progress_fn
 
 
+def cpu_time() -> float:
+    """CPU seconds of this process and of its children (the guarded program workers).
+
+    Live children are read from ``/proc`` (clock-tick resolution), reaped ones from
+    ``RUSAGE_CHILDREN``, so work a configuration moves into a worker process is
+    counted as its cost.
+    """
+    import resource
+
+    total = time.process_time()
+    done = resource.getrusage(resource.RUSAGE_CHILDREN)
+    total += done.ru_utime + done.ru_stime
+    me, tick = str(os.getpid()), os.sysconf("SC_CLK_TCK")
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            with open(f"/proc/{pid}/stat", encoding="ascii") as fh:
+                fields = fh.read().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if fields[1] == me:  # fields after the name: state, ppid, ..., utime (11), stime (12)
+            total += (int(fields[11]) + int(fields[12])) / tick
+    return total
+
+
 def time_chunk(model: Any, steps: int) -> tuple[float, float]:
     """Env steps per CPU second and per wall second of one ``learn`` chunk of ``model``.
 
-    CPU time of this process is the primary measure: on a shared machine the wall
-    clock also counts time other processes held the core.
+    CPU time of this process and its children (:func:`cpu_time`) is the primary
+    measure: on a shared machine the wall clock also counts time other processes
+    held the core.
     """
     before = model.num_timesteps
-    cpu0, wall0 = time.process_time(), time.perf_counter()
+    cpu0, wall0 = cpu_time(), time.perf_counter()
     model.learn(total_timesteps=steps, reset_num_timesteps=False)
-    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    cpu, wall = cpu_time() - cpu0, time.perf_counter() - wall0
     done = model.num_timesteps - before
     return done / cpu, done / wall
 
@@ -386,12 +414,10 @@ def breakdown(suite: Suite, calls: int = 400) -> None:
         fn = _progress_fn(spec)
         bind = getattr(fn, "bind", None)  # as ProgressInfoWrapper calls it
         call = bind(env) if bind is not None else (lambda fn=fn: fn(env))
-        t0 = time.process_time()
+        t0 = cpu_time()
         for _ in range(calls):  # the same state every call: a memo hits after the first
             call()
-        parts.append(
-            f"{config.removeprefix('wrapper+')} {(time.process_time() - t0) / calls * 1e6:.1f}"
-        )
+        parts.append(f"{config.removeprefix('wrapper+')} {(cpu_time() - t0) / calls * 1e6:.1f}")
     env.close()
     print(f"[{suite.name}] cpu-us per env step: " + ", ".join(parts), flush=True)
 

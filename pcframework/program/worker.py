@@ -430,9 +430,8 @@ class GuardedProgram:
     def _reply(self) -> dict[str, Any] | None:
         deadline = time.monotonic() + self.call_timeout_s
         buf = b""
-        need = 4
         size = None
-        while len(buf) < need:
+        while size is None or len(buf) < size + 4:
             left = deadline - time.monotonic()
             if left <= 0:
                 self._kill()
@@ -443,18 +442,17 @@ class GuardedProgram:
             ready, _, _ = select.select([self._replies], [], [], left)
             if not ready:
                 continue
-            chunk = os.read(self._replies, need - len(buf))
+            chunk = os.read(self._replies, 1 << 16)  # the header and a short body at once
             if not chunk:
                 return None
             buf += chunk
-            if size is None and len(buf) == 4:
-                size = int.from_bytes(buf, "little")
+            if size is None and len(buf) >= 4:
+                size = int.from_bytes(buf[:4], "little")
                 if size > _MAX_REPLY:
                     self._kill()
                     raise self._fail("the worker sent an oversized reply")
-                buf, need = b"", size
         try:
-            reply = json.loads(buf.decode("utf-8"))
+            reply = json.loads(buf[4:].decode("utf-8"))
         except (ValueError, UnicodeDecodeError):
             return None
         return reply if isinstance(reply, dict) else None
