@@ -7,9 +7,12 @@ PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip
 PCF    := $(VENV)/bin/pcf
 STAMP  := $(VENV)/.pcf-installed
+DEMO_STAMP := $(VENV)/.pcf-demo-installed
 
 DEMO_TASK  ?= minigrid/doorkey-8x8
-DEMO_ARGS  ?= --samples 2 --steps 300000 --seeds 3 --episodes 20 --baselines sparse
+# 200k: with the task's default episodic counts c0 passes 90 % training success at 172k
+# on seed 0 (docs/benchmarks/learning/minigrid__doorkey-8x8__episodic-counts.json).
+DEMO_ARGS  ?= --samples 2 --steps 200000 --seeds 3 --episodes 20 --baselines sparse
 
 export LITELLM_LOCAL_MODEL_COST_MAP := True
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
@@ -21,11 +24,18 @@ $(STAMP): pyproject.toml plugins/minigrid/pyproject.toml plugins/mujoco/pyprojec
 	# The CPU build of torch first (an unpinned torch pulls a multi-GB CUDA build).
 	$(PIP) install -q "torch==2.13.0"
 	$(PIP) install -q -e ".[dev,docs,ray]" -e plugins/minigrid -e plugins/mujoco
-	touch $(STAMP)
+	touch $(STAMP) $(DEMO_STAMP)
+
+# The demo needs only the framework and the MiniGrid plugin (no test, docs, Ray or MuJoCo).
+$(DEMO_STAMP): pyproject.toml plugins/minigrid/pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PIP) install -q "torch==2.13.0"
+	$(PIP) install -q -e . -e plugins/minigrid
+	touch $(DEMO_STAMP)
 
 install: $(STAMP)
 
-demo: $(STAMP)
+demo: $(DEMO_STAMP)
 	$(PCF) run $(DEMO_TASK) $(DEMO_ARGS)
 
 test: $(STAMP)
