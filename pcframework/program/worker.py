@@ -378,8 +378,11 @@ class GuardedProgram:
         if pid == 0:  # pragma: no cover - runs in the child
             code = 0
             try:
-                os.close(self._requests)
-                os.close(self._replies)
+                # keep only the two pipe ends: no other file, socket or worker pipe of the job
+                low, high = sorted((req_read, rep_write))
+                os.closerange(3, low)
+                os.closerange(low + 1, high)
+                os.closerange(high + 1, 1 << 20)
                 _serve(program, req_read, rep_write, self.memory_mb)
             except BaseException:  # noqa: BLE001 - the child must never return into the caller
                 code = 3

@@ -165,3 +165,16 @@ def test_the_worker_ends_when_the_job_closes_it():
     guarded.close()
     with pytest.raises(ProcessLookupError):
         os.kill(pid, 0)
+
+
+def test_the_worker_holds_no_file_of_the_job_but_its_two_pipes(tmp_path):
+    with open(tmp_path / "job-file.txt", "w") as fh:
+        guarded = _guarded()
+        try:
+            # one answered call: the worker has closed what it inherited by then
+            assert guarded(_state(3)) == guarded.program.call_in_process(_state(3))
+            fds = sorted(int(f) for f in os.listdir(f"/proc/{guarded._pid}/fd"))
+            assert fh.fileno() not in fds
+            assert len([f for f in fds if f > 2]) == 2
+        finally:
+            guarded.close()
