@@ -26,9 +26,11 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from pcframework.program.memo import BoundProgress
 
 __all__ = ["ProgressOf", "execute_job", "job_env_factory"]
 
@@ -63,7 +65,7 @@ class ProgressOf:
             return self.program(domain.snapshot(env, task))
         return memo(lambda: domain.snapshot(env, task), domain.fingerprint(env, task))
 
-    def bind(self, env: Any) -> Callable[[], tuple[float, ...]]:
+    def bind(self, env: Any) -> BoundProgress:
         """The progress of ``env``'s current state, as a function of no arguments.
 
         Same results as ``self(env)``; cheaper per call. Bound to ``env`` once
@@ -82,7 +84,9 @@ class ProgressOf:
             return domain.snapshot(env, task)
 
         if memo is None or not memo.enabled:  # off stays off
-            return lambda: program(full())
+            from pcframework.program.memo import bind_unmemoized
+
+            return bind_unmemoized(program, full)
         part = domain.snapshotter(env, task, memo.reads)
 
         def build() -> Any:

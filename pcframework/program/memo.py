@@ -27,13 +27,22 @@ Three guards keep it honest:
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable, Hashable, Mapping
+from collections.abc import Callable, Hashable, Mapping, Sequence
 from operator import itemgetter
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
-__all__ = ["MemoMismatchWarning", "ProgramMemo", "fingerprint_value", "memo_for"]
+__all__ = [
+    "BoundProgress",
+    "MemoMismatchWarning",
+    "PendingCall",
+    "ProgramMemo",
+    "bind_unmemoized",
+    "complete_calls",
+    "fingerprint_value",
+    "memo_for",
+]
 
 _ND = np.ndarray
 
@@ -150,63 +159,13 @@ class ProgramMemo:
         Returns:
             The program's validated output.
         """
-        if not self.enabled:
-            return self.program(build_state())
-        if fingerprints is None:
-            return self.call_key(None, build_state)
-        try:
-            key = self._key(fingerprints)
-        except KeyError:
-            return self.program(build_state())
-        return self.call_key(key, build_state)
-
-    def bind(
-        self,
-        key_of: Callable[[], tuple[Hashable, ...] | None],
-        build_state: Callable[[], Mapping[str, Any]],
-        on_error: Callable[[Exception], tuple[float, ...]] | None = None,
-    ) -> Callable[[], tuple[float, ...]]:
-        """``lambda: self.call_key(key_of(), build_state)``, with the hit in one frame.
-
-        The common case, a hit with no check due, runs inside the returned
-        function; everything else (a miss, a due check, the probe, a memo that
-        is off) goes through :meth:`call_key`, so the results and the counts are
-        the same.
-
-        Args:
-            key_of: The fingerprints of the read fields now (see :meth:`call_key`).
-            build_state: Builds the state snapshot.
-            on_error: Called with the exception when computing a result raises
-                (a miss, a check, or the memo off; a hit computes nothing);
-                what it returns is the result, and it may raise instead.
-        """
-        table_get = self._table.get  # the table is only ever cleared, never replaced
-        program, call_key = self.program, self.call_key
-
-        def computed(key: tuple[Hashable, ...] | None) -> tuple[float, ...]:
+        key = None
+        if self.enabled and fingerprints is not None:
             try:
-                if not self.enabled:
-                    return program(build_state())
-                return call_key(key, build_state)
-            except Exception as exc:
-                if on_error is None:
-                    raise
-                return on_error(exc)
-
-        def progress() -> tuple[float, ...]:
-            if not self.enabled:
-                return computed(None)
-            key = key_of()
-            found = table_get(key)
-            if found is not None:
-                left = self._until_verify - 1
-                if left > 0 or not self.verify_every:
-                    self._until_verify = left
-                    self.hits += 1
-                    return found
-            return computed(key)
-
-        return progress
+                key = self._key(fingerprints)
+            except KeyError:
+                return self.program(build_state())
+        return self.call_key(key, build_state)
 
     def call_key(
         self, key: tuple[Hashable, ...] | None, build_state: Callable[[], Mapping[str, Any]]
@@ -223,17 +182,39 @@ class ProgramMemo:
         Returns:
             The program's validated output.
         """
+        found = self.begin(key, build_state)
+        if type(found) is PendingCall:
+            return found.finish(found.program(found.state))
+        return found
+
+    def begin(
+        self, key: tuple[Hashable, ...] | None, build_state: Callable[[], Mapping[str, Any]]
+    ) -> tuple[float, ...] | PendingCall:
+        """The memo's one lookup: the result on a hit, else the call still to make.
+
+        A hit returns the stored result (and every ``verify_every``-th hit is
+        recomputed now, see the module docstring). A miss returns a
+        :class:`PendingCall` holding the snapshot; its ``finish(out)`` stores the
+        program's output and returns it. :meth:`call_key` makes that call at once;
+        a vectorized env makes the calls of all its envs in one batch
+        (:func:`complete_calls`).
+
+        Args:
+            key: As for :meth:`call_key`.
+            build_state: Builds the state snapshot.
+        """
         if not self.enabled:
-            return self.program(build_state())
+            return PendingCall(build_state(), self.program, None)
         state = None
         if key is None:
             state = build_state()
             try:
                 key = tuple(fingerprint_value(state[f]) for f in self.reads)  # type: ignore[union-attr]
             except (KeyError, TypeError):
-                return self.program(state)  # the program reports the missing field
-        table = self._table
-        found = table.get(key)
+                return PendingCall(
+                    state, self.program, None
+                )  # the program reports the missing field
+        found = self._table.get(key)
         if found is not None:
             self.hits += 1
             if self.verify_every:
@@ -243,14 +224,22 @@ class ProgramMemo:
                     return self._verify(found, state if state is not None else build_state())
             return found
         self.misses += 1
-        out = self.program(state if state is not None else build_state())
+        call = PendingCall(state if state is not None else build_state(), self.program, self._store)
+        call.key = key
+        return call
+
+    def _store(self, call: PendingCall, out: tuple[float, ...]) -> tuple[float, ...]:
+        """Keep a miss's result (unless the memo turned off meanwhile); run the probe."""
+        if not self.enabled:
+            return out
+        table = self._table
         if len(table) >= self.size:
             table.clear()
-        table[key] = out
+        table[call.key] = out
         calls = self.misses + self.hits
         if not self._probed and calls >= self.probe_calls:
-            # checked on the first miss at or after the probe length (a run of hits there
-            # only raises the rate, so it cannot hide a low one)
+            # checked on a miss at or after the probe length (a run of hits there only
+            # raises the rate, so it cannot hide a low one)
             self._probed = True
             if self.hits < self.min_hit_rate * calls:
                 self.enabled = False
@@ -260,6 +249,60 @@ class ProgramMemo:
                 )
                 table.clear()
         return out
+
+    def bind(
+        self,
+        key_of: Callable[[], tuple[Hashable, ...] | None],
+        build_state: Callable[[], Mapping[str, Any]],
+        on_error: Callable[[Exception], tuple[float, ...]] | None = None,
+    ) -> BoundProgress:
+        """``lambda: self.call_key(key_of(), build_state)``, with the hit in one frame.
+
+        The common case, a hit with no check due, runs inside the returned
+        function; everything else goes through :meth:`begin`, so the results and
+        the counts are the same. The returned function's ``begin()`` is the same
+        lookup without the program call: the result on a hit, else a
+        :class:`PendingCall` (with ``on_error`` attached) for :func:`complete_calls`.
+
+        Args:
+            key_of: The fingerprints of the read fields now (see :meth:`call_key`).
+            build_state: Builds the state snapshot.
+            on_error: Called with the exception when computing a result raises
+                (a miss, a check, or the memo off; a hit computes nothing);
+                what it returns is the result, and it may raise instead.
+        """
+        table_get = self._table.get  # the table is only ever cleared, never replaced
+        memo_begin = self.begin
+
+        def begin() -> tuple[float, ...] | PendingCall:
+            key = None
+            if self.enabled:
+                key = key_of()
+                found = table_get(key)
+                if found is not None:
+                    left = self._until_verify - 1
+                    if left > 0 or not self.verify_every:
+                        self._until_verify = left
+                        self.hits += 1
+                        return found
+            try:
+                found = memo_begin(key, build_state)
+            except Exception as exc:  # a due check that raised
+                if on_error is None:
+                    raise
+                return on_error(exc)
+            if type(found) is PendingCall:
+                found.on_error = on_error
+            return found
+
+        def progress() -> tuple[float, ...]:
+            found = begin()
+            if type(found) is PendingCall:
+                return complete_calls([found])[0]
+            return found
+
+        progress.begin = begin  # type: ignore[attr-defined]
+        return progress  # type: ignore[return-value]
 
     def _verify(self, found: tuple[float, ...], state: Mapping[str, Any]) -> tuple[float, ...]:
         fresh = self.program(state)
@@ -276,6 +319,116 @@ class ProgramMemo:
                 stacklevel=3,
             )
         return fresh
+
+
+class BoundProgress(Protocol):
+    """The progress of one env's current state (what :meth:`ProgramMemo.bind` returns)."""
+
+    def __call__(self) -> tuple[float, ...]:
+        """The result, computed now on a miss."""
+
+    def begin(self) -> tuple[float, ...] | PendingCall:
+        """The result on a hit, else the call still to make (see :func:`complete_calls`)."""
+
+
+class PendingCall:
+    """A program call still to be made: the snapshot of a miss, and what to do with the output.
+
+    Made by :meth:`ProgramMemo.begin` (and by a bound progress function's
+    ``begin()``), completed by :func:`complete_calls`, which sets ``value``.
+    Immutable once complete; ``copy.copy`` and ``copy.deepcopy`` return it as it is
+    (SB3's ``DummyVecEnv`` deep-copies infos, where a pending call may wait).
+
+    Attributes:
+        state: The snapshot to call the program on.
+        program: The program to call.
+        value: The result once complete, else ``None``.
+        on_error: Called with a program error of this call; returns the result
+            instead, or raises (``None``: the error is raised).
+    """
+
+    __slots__ = ("_store", "key", "on_error", "program", "state", "value")
+
+    def __init__(
+        self,
+        state: Mapping[str, Any],
+        program: Callable[[Mapping[str, Any]], tuple[float, ...]],
+        store: Callable[[PendingCall, tuple[float, ...]], tuple[float, ...]] | None,
+    ) -> None:
+        self.state = state
+        self.program = program
+        self._store = store
+        self.key: Hashable = None
+        self.value: tuple[float, ...] | None = None
+        self.on_error: Callable[[Exception], tuple[float, ...]] | None = None
+
+    def finish(self, out: tuple[float, ...]) -> tuple[float, ...]:
+        """Complete the call with the program's output ``out``; returns the result."""
+        self.value = self._store(self, out) if self._store is not None else out
+        return self.value
+
+    def __copy__(self) -> PendingCall:
+        return self
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> PendingCall:
+        return self
+
+
+def bind_unmemoized(
+    program: Callable[[Mapping[str, Any]], tuple[float, ...]],
+    build_state: Callable[[], Mapping[str, Any]],
+) -> BoundProgress:
+    """A :class:`BoundProgress` without a memo: every result is a program call."""
+
+    def begin() -> PendingCall:
+        return PendingCall(build_state(), program, None)
+
+    def progress() -> tuple[float, ...]:
+        return program(build_state())
+
+    progress.begin = begin  # type: ignore[attr-defined]
+    return progress  # type: ignore[return-value]
+
+
+def complete_calls(calls: Sequence[PendingCall]) -> list[tuple[float, ...]]:
+    """Make the pending calls, in one batch per program where the program takes batches.
+
+    A program with a ``call_many(states)`` method (the job's
+    :class:`~pcframework.program.worker.GuardedProgram`: one round trip to its
+    worker) gets all its calls at once; any other program is called once per
+    call. Calls already complete are skipped. A program error of a call goes to
+    that call's ``on_error`` (which recomputes it on the whole state or raises).
+
+    Args:
+        calls: The pending calls.
+
+    Returns:
+        The results, in order.
+    """
+    todo = [c for c in calls if c.value is None]
+    while todo:
+        program = todo[0].program
+        batch = [c for c in todo if c.program is program]
+        todo = [c for c in todo if c.program is not program]
+        many = getattr(program, "call_many", None)
+        outs: list[Any]
+        if many is not None:
+            outs = many([c.state for c in batch])
+        else:
+            outs = []
+            for c in batch:
+                try:
+                    outs.append(program(c.state))
+                except Exception as exc:  # noqa: BLE001 - handed to the call's on_error below
+                    outs.append(exc)
+        for c, out in zip(batch, outs, strict=True):
+            if isinstance(out, BaseException):
+                if c.on_error is None:
+                    raise out
+                c.value = c.on_error(out)
+            else:
+                c.finish(out)
+    return [c.value for c in calls]  # type: ignore[misc]
 
 
 def memo_for(

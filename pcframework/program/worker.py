@@ -309,8 +309,11 @@ def _call_reply(program: Program, state: Any, memory_mb: int) -> dict[str, Any]:
         }
 
 
-def _serve(program: Program, requests: int, replies: int, memory_mb: int) -> None:
+def _serve(program: Program, requests: int, replies: int, memory_mb: int, timeout_s: float) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # each call runs under its own wall-clock alarm: SIGALRM's default action ends the
+    # worker even inside a C call, and the parent reports the broken limit
+    signal.signal(signal.SIGALRM, signal.SIG_DFL)
     import faulthandler
     import io
 
@@ -323,11 +326,17 @@ def _serve(program: Program, requests: int, replies: int, memory_mb: int) -> Non
             return
         data = _read_exact(requests, int.from_bytes(header, "little"))
         try:
-            state = _StateUnpickler(io.BytesIO(data)).load()
+            states = _StateUnpickler(io.BytesIO(data)).load()
+            if type(states) is not list:
+                raise TypeError("a request is a list of states")
         except Exception as exc:  # noqa: BLE001 - reported to the parent as a domain error
-            reply: dict[str, Any] = {"error": "DomainError", "message": f"bad state: {exc}"}
+            reply: Any = {"error": "DomainError", "message": f"bad state: {exc}"}
         else:
-            reply = _call_reply(program, state, memory_mb)
+            reply = []
+            for state in states:
+                signal.setitimer(signal.ITIMER_REAL, timeout_s)
+                reply.append(_call_reply(program, state, memory_mb))
+                signal.setitimer(signal.ITIMER_REAL, 0)
         out = json.dumps(reply).encode("utf-8")
         _write_all(replies, len(out).to_bytes(4, "little") + out)
 
@@ -371,6 +380,7 @@ class GuardedProgram:
         self.call_timeout_s = float(call_timeout_s)
         self.memory_mb = int(memory_mb)
         self.calls = 0
+        self.requests = 0  # round trips to the worker (a batch of calls is one)
         self._failed: errors.PcfError | None = None
         req_read, self._requests = os.pipe()
         self._replies, rep_write = os.pipe()
@@ -383,7 +393,7 @@ class GuardedProgram:
                 os.closerange(3, low)
                 os.closerange(low + 1, high)
                 os.closerange(high + 1, 1 << 20)
-                _serve(program, req_read, rep_write, self.memory_mb)
+                _serve(program, req_read, rep_write, self.memory_mb, self.call_timeout_s)
             except BaseException:  # noqa: BLE001 - the child must never return into the caller
                 code = 3
             finally:
@@ -404,44 +414,87 @@ class GuardedProgram:
             ProgramRuntimeError, ProgramBudgetError, ProgramOutputError, DomainError:
                 As the program raises them in process.
         """
+        out = self.call_many([state])[0]
+        if isinstance(out, BaseException):
+            raise out
+        return out
+
+    def call_many(
+        self, states: Sequence[Mapping[str, Any]]
+    ) -> list[tuple[float, ...] | errors.PcfError]:
+        """Run the program on each state in one round trip to the worker.
+
+        Each call has the wall-clock limit of one call (an alarm in the worker that
+        ends it, C-level work included); the parent's watchdog allows the whole
+        batch ``len(states)`` times that, plus one second.
+
+        Args:
+            states: The states, e.g. one per env of a vectorized step.
+
+        Returns:
+            Per state, in order, its validated output or the program error it raised
+            (:class:`~pcframework.errors.ProgramRuntimeError`,
+            :class:`~pcframework.errors.ProgramBudgetError`,
+            :class:`~pcframework.errors.ProgramOutputError` or
+            :class:`~pcframework.errors.DomainError`, as in process), for the caller
+            to raise or handle.
+
+        Raises:
+            ProgramCrashed: A call broke the wall-clock or memory limit, or the
+                worker died; the guard stays failed.
+        """
         if self._failed is not None:
             raise self._failed
-        self.calls += 1
+        first = self.calls + 1
+        self.calls += len(states)
+        self.requests += 1
         try:
-            data = pickle.dumps(state, protocol=5)
+            data = pickle.dumps(list(states), protocol=5)
         except Exception as exc:  # noqa: BLE001 - any unpicklable object in the state
-            raise errors.DomainError(f"a state must hold plain data only: {exc}") from None
+            return [errors.DomainError(f"a state must hold plain data only: {exc}")] * len(states)
+        calls = f"call {first}" if len(states) == 1 else f"one of calls {first}-{self.calls}"
         try:
             _write_all(self._requests, len(data).to_bytes(4, "little") + data)
-            reply = self._reply()
+            reply = self._reply(len(states), calls)
         except OSError:
             reply = None
         if reply is None:
-            raise self._fail(self._died())
-        if "ok" in reply:
-            return _parse_results([reply["ok"]], 1)[0]
+            raise self._fail(self._died(calls))
+        if isinstance(reply, dict):  # the request as a whole was refused
+            return [self._error(reply, calls)] * len(states)
+        if len(reply) != len(states):
+            raise self._fail("the worker sent a malformed reply")
+        out: list[tuple[float, ...] | errors.PcfError] = []
+        for i, item in enumerate(reply):
+            if not isinstance(item, dict):
+                raise self._fail("the worker sent a malformed reply")
+            if "ok" in item:
+                out.append(_parse_results([item["ok"]], 1)[0])
+            else:
+                out.append(self._error(item, f"call {first + i}"))
+        return out
+
+    def _error(self, reply: dict[str, Any], calls: str) -> errors.PcfError:
+        """The error a reply reports; a broken limit fails the guard for good."""
         cls = _ERROR_CLASSES.get(str(reply.get("error")), ProgramCrashed)
         message = str(reply.get("message", ""))[:300]
         line = reply.get("line")
         line = line if type(line) is int else None
         if cls is ProgramCrashed:
-            raise self._fail(f"{message} on call {self.calls}")
+            raise self._fail(f"{message} on {calls}")
         if issubclass(cls, ProgramError):
-            raise cls(message, line)
-        raise cls(message)
+            return cls(message, line)
+        return cls(message)
 
-    def _reply(self) -> dict[str, Any] | None:
-        deadline = time.monotonic() + self.call_timeout_s
+    def _reply(self, count: int, calls: str) -> Any:
+        deadline = time.monotonic() + self.call_timeout_s * count + 1.0
         buf = b""
         size = None
         while size is None or len(buf) < size + 4:
             left = deadline - time.monotonic()
             if left <= 0:
                 self._kill()
-                raise self._fail(
-                    f"call {self.calls} did not finish within the {self.call_timeout_s:g} s"
-                    " wall-clock limit"
-                )
+                raise self._fail(self._too_long(calls))
             ready, _, _ = select.select([self._replies], [], [], left)
             if not ready:
                 continue
@@ -458,12 +511,17 @@ class GuardedProgram:
             reply = json.loads(buf[4:].decode("utf-8"))
         except (ValueError, UnicodeDecodeError):
             return None
-        return reply if isinstance(reply, dict) else None
+        return reply if isinstance(reply, (dict, list)) else None
 
-    def _died(self) -> str:
+    def _too_long(self, calls: str) -> str:
+        return f"{calls} did not finish within the {self.call_timeout_s:g} s wall-clock limit"
+
+    def _died(self, calls: str) -> str:
         status = self._kill()
+        if status is not None and os.WIFSIGNALED(status) and os.WTERMSIG(status) == signal.SIGALRM:
+            return self._too_long(calls)  # the worker's own per-call alarm
         what = _describe_status(status, self.memory_mb) if status is not None else "worker gone"
-        return f"{what} on call {self.calls}"
+        return f"{what} on {calls}"
 
     def _fail(self, what: str) -> ProgramCrashed:
         self._failed = ProgramCrashed(f"{self.name}: {what}")

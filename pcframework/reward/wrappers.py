@@ -26,6 +26,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from pcframework.errors import RewardError
+from pcframework.program.memo import PendingCall, complete_calls
 from pcframework.reward.binning import Binning, check_finite_rows
 from pcframework.reward.bonus import Bonus
 from pcframework.reward.strategy import arrays_to_state, state_to_arrays
@@ -92,6 +93,7 @@ class ProgressInfoWrapper(gym.Wrapper):
 
     def __init__(self, env: gym.Env, progress_of: Callable[[gym.Env], Sequence[float]]) -> None:
         super().__init__(env)
+        self._batch = False
         self.progress_of = progress_of
 
     @property
@@ -103,8 +105,31 @@ class ProgressInfoWrapper(gym.Wrapper):
     def progress_of(self, fn: Callable[[gym.Env], Sequence[float]]) -> None:
         self._progress_of = fn
         self._bound: Callable[[], Sequence[float]] | None = None
+        self._begin: Callable[[], Any] | None = None
+        self._pending: PendingCall | None = None
         self._last_out: Any = _NOTHING
         self._last_values = ProgressValues()
+
+    @property
+    def batch_calls(self) -> bool:
+        """Whether a miss's program call waits for one batched call of all envs.
+
+        Off by default: ``info["pcf_progress"]`` is complete when ``step()``
+        returns. :class:`RewardVecEnvWrapper` turns it on for the envs of a
+        ``DummyVecEnv`` when the progress function's bound form has ``begin()``
+        (:class:`pcframework.jobs.ProgressOf` does): a step whose result the memo
+        does not hold then leaves a :class:`~pcframework.program.memo.PendingCall`
+        in ``info``, which the vectorized wrapper completes for all envs at once
+        (one round trip to the job's guarded worker per step). The env's state
+        stays as it was until then, since a call still pending is completed before
+        the env resets.
+        """
+        return self._batch
+
+    @batch_calls.setter
+    def batch_calls(self, value: bool) -> None:
+        self._batch = bool(value)
+        self._bound = self._begin = None  # bound again, with or without begin(), on next use
 
     def bound_progress(self) -> Callable[[], Sequence[float]]:
         """The progress function bound to this env (bound on first use)."""
@@ -113,6 +138,7 @@ class ProgressInfoWrapper(gym.Wrapper):
             bind = getattr(self.progress_of, "bind", None)
             env, progress_of = self.env, self.progress_of
             bound = self._bound = bind(env) if bind is not None else lambda: progress_of(env)
+            self._begin = getattr(bound, "begin", None) if self._batch else None
         return bound
 
     def _values_of(self, out: Any) -> ProgressValues:
@@ -130,19 +156,62 @@ class ProgressInfoWrapper(gym.Wrapper):
             return out
         return ProgressValues(np.asarray(out, dtype=np.float64).reshape(-1).tolist())
 
+    def _progress_now(self) -> Any:
+        """The current state's ``info["pcf_progress"]``: its values, or the call pending."""
+        bound = self._bound or self.bound_progress()
+        if self._begin is None:
+            return self._values_of(bound())
+        out = self._begin()
+        if type(out) is PendingCall:
+            self._pending = out
+            return out
+        return self._values_of(out)
+
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         """Reset and add the reset state's progress to ``info``."""
+        pending = self._pending
+        if pending is not None:  # the state it was made for is about to go
+            self._pending = None
+            if pending.value is None:
+                complete_calls([pending])
         obs, info = self.env.reset(**kwargs)
-        info[PROGRESS_KEY] = self._values_of(self.bound_progress()())
+        info[PROGRESS_KEY] = self._progress_now()
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
         """Step and add the reached state's progress to ``info`` (in place)."""
         obs, reward, terminated, truncated, info = self.env.step(action)
-        out = (self._bound or self.bound_progress())()
-        # the same tuple again is answered here, without a call (the common case)
-        info[PROGRESS_KEY] = self._last_values if out is self._last_out else self._values_of(out)
+        if self._begin is None:
+            out = (self._bound or self.bound_progress())()
+            # the same tuple again is answered here, without a call (the common case)
+            info[PROGRESS_KEY] = (
+                self._last_values if out is self._last_out else self._values_of(out)
+            )
+        else:
+            info[PROGRESS_KEY] = self._progress_now()
         return obs, reward, terminated, truncated, info
+
+
+def complete_pending(infos: Sequence[dict[str, Any]]) -> None:
+    """Replace every pending progress call in ``infos`` by its values, in one batch.
+
+    See :attr:`ProgressInfoWrapper.batch_calls`.
+    """
+    where = [i for i, info in enumerate(infos) if type(info.get(PROGRESS_KEY)) is PendingCall]
+    if where:
+        values = complete_calls([infos[i][PROGRESS_KEY] for i in where])
+        for i, out in zip(where, values, strict=True):
+            infos[i][PROGRESS_KEY] = ProgressValues(out)
+
+
+def _batch_progress_calls(venv: VecEnv) -> None:
+    """Turn on :attr:`ProgressInfoWrapper.batch_calls` in the envs of a ``DummyVecEnv``."""
+    for env in getattr(venv, "envs", None) or ():
+        while env is not None:
+            if isinstance(env, ProgressInfoWrapper):
+                env.batch_calls = True
+                break
+            env = getattr(env, "env", None)
 
 
 _BOOL = np.dtype(bool)
@@ -506,6 +575,8 @@ class RewardVecEnvWrapper(VecEnvWrapper):
         )
         self.core.training = training
         self._base = _base_venv(venv)
+        if self.core.needs_progress:
+            _batch_progress_calls(self._base)
 
     @property
     def binning(self) -> Binning | None:
@@ -530,6 +601,7 @@ class RewardVecEnvWrapper(VecEnvWrapper):
         """Reset all envs and start their episodes."""
         obs = self.venv.reset()
         self.reset_infos = self._base.reset_infos
+        complete_pending(self.reset_infos)
         self.core.start(self.core._all, self.reset_infos, obs)
         return obs
 
@@ -542,6 +614,9 @@ class RewardVecEnvWrapper(VecEnvWrapper):
         if type(dones) is not np.ndarray or dones.dtype is not _BOOL:
             dones = np.asarray(dones, dtype=bool)
         done_list = _done_list(dones)
+        if self.core.needs_progress:  # the calls the memo could not answer, in one batch
+            resets = self._base.reset_infos
+            complete_pending([*infos, *(resets[i] for i in done_list)] if done_list else infos)
         bin_obs = obs
         if self.core.needs_obs and done_list:
             bin_obs = _replace_rows(obs, done_list, infos)
