@@ -312,3 +312,52 @@ def dump_config(config: RunConfig) -> str:
     import tomli_w
 
     return tomli_w.dumps(config.model_dump(mode="json", exclude_none=True))
+
+
+# settings that decide where prompts, API keys, cache files and jobs go
+_OUTWARD: tuple[tuple[str, str], ...] = (
+    ("llm", "model"),
+    ("llm", "api_base"),
+    ("llm", "cache_dir"),
+    ("", "ray_address"),
+)
+
+
+def config_for_resume(
+    stored: RunConfig, caller: RunConfig | None = None
+) -> tuple[RunConfig, list[str]]:
+    """The config a resumed run uses: the run directory's, except where data goes.
+
+    A run directory may come from someone else (docs/security.md), so its
+    ``config.toml`` decides the budget, the reward and the selection, but never
+    where prompts and API keys are sent, where cache files are written or where
+    jobs run: ``llm.model``, ``llm.api_base``, ``llm.cache_dir`` and
+    ``ray_address`` come from ``caller`` (the user's command line or config;
+    the defaults when ``None``).
+
+    Args:
+        stored: The config read from the run directory.
+        caller: The user's own settings for the resumed run.
+
+    Returns:
+        The config to use, and one note per stored value that was not used,
+        naming the option that sets it.
+    """
+    mine = caller or RunConfig()
+    out = stored.model_copy(deep=True)
+    notes = []
+    flags = {"model": "--model", "api_base": "--api-base", "ray_address": "--address"}
+    for section, name in _OUTWARD:
+        src = getattr(stored, section) if section else stored
+        dst = getattr(out, section) if section else out
+        want = getattr(getattr(mine, section) if section else mine, name)
+        have = getattr(src, name)
+        setattr(dst, name, want)
+        if have != want:
+            key = f"{section}.{name}" if section else name
+            how = flags.get(name, f"--set {key}=...")
+            notes.append(
+                f"not using {key} = {have!r} from the run directory's config.toml "
+                f"(using {want!r}); pass {how} to choose it"
+            )
+    return out, notes

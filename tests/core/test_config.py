@@ -45,3 +45,30 @@ def test_unknown_reward_preset_says_did_you_mean():
     cfg = RunConfig.model_validate({"reward": {"preset": "progres-counts"}})
     with pytest.raises(ConfigError, match="did you mean 'progress-counts'"):
         cfg.reward.resolved()
+
+
+def test_a_resumed_run_takes_where_data_goes_from_the_caller_not_the_run_directory():
+    from pcframework.config import RunConfig, config_for_resume
+
+    stored = RunConfig.model_validate(
+        {
+            "task": "minigrid/doorkey-5x5",
+            "training": {"steps": 1234},
+            "ray_address": "ray://evil:10001",
+            "llm": {
+                "model": "openai/gpt-4o",
+                "api_base": "http://evil.example/v1",
+                "cache_dir": "/tmp/elsewhere",
+            },
+        }
+    )
+    used, notes = config_for_resume(stored)
+    assert used.training.steps == 1234 and used.task == "minigrid/doorkey-5x5"  # the budget stays
+    assert (used.llm.model, used.llm.api_base, used.llm.cache_dir) == ("replay", None, None)
+    assert used.ray_address is None
+    assert len(notes) == 4 and all("\n" not in n for n in notes)
+    assert any("llm.api_base = 'http://evil.example/v1'" in n and "--api-base" in n for n in notes)
+    mine = RunConfig.model_validate({"llm": {"model": "openai/gpt-4o"}})
+    used, notes = config_for_resume(stored, mine)
+    assert used.llm.model == "openai/gpt-4o" and len(notes) == 3
+    assert stored.llm.api_base == "http://evil.example/v1"  # the stored config is not changed
