@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -117,7 +118,8 @@ def test_a_program_that_hangs_mid_training_fails_its_candidate_within_the_limit(
     assert cands["c0"]["status"] == "failed"
     error = cands["c0"]["error"]
     assert "\n" not in error
-    assert error.startswith("program c0: call ")
+    # the calls of one vectorized step go to the worker together; the message names them
+    assert re.match(r"program c0: (call \d+|one of calls \d+-\d+) did not finish", error)
     assert "did not finish within the 1 s wall-clock limit (training stopped at env step" in error
     assert cands["c1"]["status"] == "ok"
     assert result.report["selected"]["id"] == "c1"
