@@ -253,7 +253,11 @@ def _annotation_text(annotation: Any) -> str:
         return ""
     if isinstance(annotation, str):
         return annotation
-    return getattr(annotation, "__name__", None) or str(annotation).replace("typing.", "")
+    if isinstance(annotation, type):
+        return annotation.__name__
+    # A generic alias such as ``tuple[float, float]`` forwards ``__name__`` to its
+    # origin ("tuple"), so spell it out instead.
+    return str(annotation).replace("typing.", "").replace("collections.abc.", "")
 
 
 class Domain:

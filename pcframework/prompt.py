@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import importlib.resources
 import os
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -46,6 +47,7 @@ __all__ = [
     "KINDS",
     "build_environment",
     "format_section",
+    "helper_doc",
     "messages_as_text",
     "packaged_template_dir",
     "render_messages",
@@ -142,7 +144,7 @@ Example:
 ```python
 def reward(state):
     ...
-    return -0.1 * dist_to_goal + 0.5 * has_key
+    return -0.1 * dist_to_goal + 0.5 * subgoal_done
 ```"""
 
 
@@ -170,6 +172,69 @@ def format_section(kind: str = "progress") -> str:
     return _REWARD_FORMAT
 
 
+#: Docstring sections written for readers of the code; the prompt leaves them out.
+_CODE_SECTIONS = frozenset(
+    name.lower()
+    for name in (
+        "Args", "Arguments", "Parameters", "Params", "Keyword Args", "Keyword Arguments",
+        "Other Parameters", "Returns", "Return", "Yields", "Yield", "Raises", "Raise",
+        "Exceptions", "Warns", "Attributes", "Methods", "Example", "Examples",
+        "References", "See Also", "Todo",
+    )
+)  # fmt: skip
+_UNDERLINE = re.compile(r"^\s*-{3,}\s*$")
+_ROLE = re.compile(r":[\w.+-]+:`~?([^`<]*?)\s*(?:<[^`>]*>)?`")
+
+
+def helper_doc(doc: str) -> str:
+    """The part of a helper's docstring that the prompt shows.
+
+    The description paragraphs are kept whole, so what a helper says after its
+    first paragraph (units, geometry, the values it returns) reaches the LLM.
+    The structured sections written for readers of the code are left out:
+    Google-style ``Args:``, ``Returns:``, ``Raises:``, ``Example:`` and their
+    synonyms (the header line and the indented lines under it), and NumPy-style
+    sections of those names (a header underlined with dashes, up to the next
+    underlined header). Other sections stay, a NumPy header written as
+    ``Notes:``. reST markup becomes Markdown: double backticks become single
+    ones, a role such as ``:func:`~pkg.mod.name``` becomes its last name in
+    backticks, and a line ending in ``::`` ends in ``:``.
+
+    Args:
+        doc: The docstring, dedented (as :func:`inspect.getdoc` returns it).
+
+    Returns:
+        The description without leading or trailing blank lines; empty when
+        the docstring is empty.
+    """
+    lines = doc.expandtabs().splitlines()
+    kept: list[str] = []
+    dropping = ""  # "google" or "numpy" while inside a left-out section
+    i = 0
+    while i < len(lines):
+        line, name = lines[i], lines[i].strip()
+        indented = line[:1].isspace()
+        if name and not indented and i + 1 < len(lines) and _UNDERLINE.match(lines[i + 1]):
+            dropping = "numpy" if name.lower() in _CODE_SECTIONS else ""
+            if not dropping:
+                kept.append(f"{name}:")
+            i += 2
+            continue
+        if not indented and name.endswith(":") and name[:-1].strip().lower() in _CODE_SECTIONS:
+            dropping = "google"
+        elif dropping == "google" and name and not indented:
+            dropping = ""
+        if not dropping:
+            kept.append(line)
+        i += 1
+    text = "\n".join(kept)
+    text = _ROLE.sub(lambda m: f"`{m.group(1).rsplit('.', 1)[-1]}`", text)
+    text = text.replace("``", "`")
+    text = re.sub(r"^[ \t]*::[ \t]*$", "", text, flags=re.M)
+    text = re.sub(r"(?<=\S)::[ \t]*$", ":", text, flags=re.M)
+    return re.sub(r"\n(?:[ \t]*\n)+", "\n\n", text).strip("\n")
+
+
 def _check_kind(kind: str) -> None:
     if kind not in KINDS:
         raise PromptError(f"unknown program kind {kind!r}; use one of {', '.join(KINDS)}")
@@ -180,7 +245,10 @@ def _context(
 ) -> dict[str, Any]:
     try:
         fields = list(domain.state_fields(task))
-        helpers = domain.feature_library(task).describe()
+        helpers = [
+            {**h, "docstring": h["doc"], "doc": helper_doc(h["doc"])}
+            for h in domain.feature_library(task).describe()
+        ]
     except NotImplementedError:
         raise PromptError(
             f"domain {domain.name!r} does not implement state_fields() or feature_library()"

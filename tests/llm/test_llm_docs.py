@@ -27,7 +27,7 @@ def run(*codes):
 
 def test_pages_have_examples():
     assert len(blocks("llm.md")) == 2
-    assert len(blocks("prompts.md")) == 2
+    assert len(blocks("prompts.md")) == 3
 
 
 @pytest.mark.parametrize("index", [0, 1])
@@ -41,7 +41,10 @@ def test_llm_page_examples(index):
 
 
 def test_prompts_page_examples():
-    override, synthesis = blocks("prompts.md")
+    docstring, override, synthesis = blocks("prompts.md")
+    page = (DOCS / "prompts.md").read_text(encoding="utf-8")
+    shown = page.split("prints what the prompt shows", 1)[1].split("```text\n", 1)[1]
+    assert run(docstring) == shown.split("```", 1)[0]
     assert run(override).strip() == "=== system ==="
     lines = run(override, synthesis).splitlines()
     assert lines[1:] == [

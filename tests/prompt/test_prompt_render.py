@@ -28,7 +28,7 @@ def test_progress_prompt_has_every_section():
     assert "- `x` (int, in cells): the agent's cell" in text
     assert "- `goal` (int, in cells): the goal's cell" in text
     assert "### `gap(x: int, goal: int) -> int`" in text
-    assert "Return how many steps separate ``x`` from ``goal``." in text
+    assert "Return how many steps separate `x` from `goal`.\n\n## Output format" in text
     assert "`progress(state)` receives `state`" in text
     # the output format comes from the checker's pydantic model
     assert Declaration.format_section() in text
@@ -167,3 +167,28 @@ def test_env_prompt_dirs_follow_explicit_user_dirs(tmp_path, monkeypatch):
     monkeypatch.setenv("PCF_PROMPT_DIRS", str(tmp_path / "missing"))
     with pytest.raises(PromptError, match="fix PCF_PROMPT_DIRS"):
         render_messages(TASK, LineDomain())
+
+
+def test_default_guidelines_are_domain_neutral():
+    for kind in ("progress", "reward"):
+        text = user_text(render_messages(TASK, LineDomain(), kind=kind))
+        guidelines = text[text.index("## Guidelines") :]
+        for word in ("the key", "has_key", "door"):
+            assert word not in guidelines, (kind, word)
+    assert "has_key" not in format_section("reward")
+    text = user_text(render_messages(TASK, LineDomain()))
+    stages = "(e.g. reach an intermediate sub-goal, complete it, then reach the final\n  goal)"
+    assert stages in text
+    assert '(e.g. `subgoal_done` with `"range": [0, 1]` stuck at 0)' in text
+
+
+def test_domain_replaces_the_guideline_examples(tmp_path):
+    (tmp_path / "progress.j2").write_text(
+        '{% extends "default/progress.j2" %}\n'
+        "{% block stages_example %}e.g. climb, then cross{% endblock %}\n"
+        "{% block flag_example %}e.g. `crossed` stuck at 0{% endblock %}\n"
+    )
+    text = user_text(render_messages(TASK, LineDomain(prompt_dirs=[tmp_path])))
+    assert "happen\n  (e.g. climb, then cross) and give each the `stage`" in text
+    assert "no-progress end\n  (e.g. `crossed` stuck at 0).\n- Prefer" in text
+    assert "sub-goal" not in text

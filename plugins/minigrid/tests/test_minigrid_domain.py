@@ -254,3 +254,18 @@ def test_observation_option():
     assert obs.shape == (147,) and wrapped.observation_space.contains(obs)
     with pytest.raises(DomainError, match="unknown MiniGrid observation 'pixels'"):
         MiniGridDomain(observation="pixels")
+
+
+def test_prompt_gives_keys_and_doors_examples():
+    import tomllib
+    from pathlib import Path
+
+    from pcframework.prompt import render_messages
+
+    text = render_messages(_task("doorkey-8x8"), domain)[1]["content"]
+    assert "(e.g. reach the key, pick it up, open the door, reach the goal)" in text
+    assert '(e.g. `has_key` with `"range": [0, 1]` stuck at 0)' in text
+    assert "intermediate sub-goal" not in text  # the packaged default example is replaced
+    pyproject = Path(__file__).resolve().parents[1] / "pyproject.toml"
+    data = tomllib.loads(pyproject.read_text())["tool"]["setuptools"]["package-data"]
+    assert "templates/*.j2" in data["pcf_minigrid"]  # the template ships in the wheel
