@@ -211,7 +211,7 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
     from pcframework.program.schema import Variable
     from pcframework.reward import build_reward_stage
     from pcframework.reward.wrappers import RewardVecEnvWrapper
-    from pcframework.runs import read_jsonl, read_tracker_state, write_json
+    from pcframework.runs import read_json, read_jsonl, read_tracker_state, write_json
     from pcframework.train.callbacks import SuccessTracker, steps_to_success
     from pcframework.train.replay import load_replay_buffer, save_replay_buffer
     from pcframework.train.sb3 import build_algorithm, build_vec_env, load_algorithm
@@ -278,6 +278,19 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
         window=int(payload.get("window", 100)),
         stats_fn=getattr(venv, "stats", None),
     )
+    recorder = None
+    if variables and payload.get("program_kind", "progress") == "progress":
+        from pcframework.train.trace import ProgressRecorder
+
+        bins = getattr(binning, "bins", None)
+        saved = read_json(ckpt / "trace.json") if (ckpt / "trace.json").is_file() else None
+        recorder = ProgressRecorder(
+            variables,
+            None if bins is None else [int(b) for b in bins],
+            task.success_key,
+            out / "progress_trace.json",
+            state=saved if tracker_state and isinstance(saved, dict) else None,
+        )
     if tracker_state:
         tracker.window.extend(tracker_state.get("window", []))
         tracker.episodes = tracker_state.get("episodes", 0)
@@ -309,6 +322,8 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
             "successes": tracker.successes,
         }
         write_json(tmp / "tracker.json", state)
+        if recorder is not None:
+            recorder.write(tmp / "trace.json")
         (tmp / "steps.txt").write_text(str(model.num_timesteps))
         if ckpt.exists():
             old = out / "checkpoint.old"
@@ -325,7 +340,9 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
         try:
             model.learn(
                 total_timesteps=remaining,
-                callback=CallbackList([tracker, _Checkpoint()]),
+                callback=CallbackList(
+                    [tracker, *([recorder] if recorder is not None else []), _Checkpoint()]
+                ),
                 reset_num_timesteps=False,
                 tb_log_name="train",
             )
@@ -338,6 +355,8 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
     save_checkpoint()
     model.save(out / "model.zip")
     venv.save(out / "reward_state.npz")
+    if recorder is not None:
+        recorder.write()
     curve = read_jsonl(metrics)
     stats = venv.stats(reset_window=False) if hasattr(venv, "stats") else {}
     per_rollout = [p["reward/mean_bonus"] for p in curve if "reward/mean_bonus" in p]
