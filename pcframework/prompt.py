@@ -15,7 +15,8 @@ prefix (the domain's own templates are under ``domain/``)::
 
 Templates (see ``docs/prompts.md``): ``system.j2`` (system message),
 ``progress.j2`` (progress program), ``reward.j2`` (Eureka-style dense reward),
-``repair.j2`` (the request after a failed check), and ``_layout.j2`` (the shared
+``repair.j2`` (the request after a failed check), ``revise.j2`` (the revision
+request of a reflection round, :func:`render_revision`), and ``_layout.j2`` (the shared
 sections: ``intro``, ``task``, ``state``, ``library``, ``format``,
 ``guidelines``, ``notes``). Rendering uses ``StrictUndefined``: a misspelt
 variable is an error, not an empty string.
@@ -50,6 +51,7 @@ __all__ = [
     "packaged_template_dir",
     "render_messages",
     "render_repair",
+    "render_revision",
     "search_path",
 ]
 
@@ -328,6 +330,49 @@ def render_repair(
     out.append({"role": "assistant", "content": reply})
     out.append({"role": "user", "content": request})
     return out
+
+
+def render_revision(
+    task: Task,
+    domain: Domain,
+    previous: Sequence[Mapping[str, Any]],
+    *,
+    user_dirs: Sequence[Path] = (),
+    extra: Mapping[str, Any] | None = None,
+) -> list[dict[str, str]]:
+    """Render the request for a revised progress program (``revise.j2``).
+
+    The template extends ``progress.j2``, so the request holds the task, the
+    state, the helpers and the output format as the first prompt does, and
+    then each earlier program with what training measured.
+
+    Args:
+        task: The task.
+        domain: Its domain plugin.
+        previous: Earlier programs, each a mapping with ``id``, ``source`` and
+            either ``error`` (it failed a check) or ``diagnosis`` (a
+            ``candidates/<id>/diagnosis.json`` object) and ``findings`` (its
+            sentences), as values handed in by the caller.
+        user_dirs: User template folders searched first.
+        extra: Extra template variables.
+
+    Returns:
+        ``[{"role": "system", ...}, {"role": "user", ...}]``.
+
+    Raises:
+        PromptError: The template fails to render, or ``previous`` is empty.
+    """
+    if not previous:
+        raise PromptError("a revision request needs at least one earlier program")
+    env = build_environment(domain, user_dirs)
+    context = _context(task, domain, "progress", extra)
+    context["previous"] = [
+        {"error": None, "diagnosis": None, "findings": [], **dict(p)} for p in previous
+    ]
+    return [
+        {"role": "system", "content": _render(env, "system.j2", context)},
+        {"role": "user", "content": _render(env, "revise.j2", context)},
+    ]
 
 
 def messages_as_text(messages: Sequence[Mapping[str, str]]) -> str:

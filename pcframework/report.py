@@ -85,6 +85,9 @@ def build_report(run_dir: str | Path) -> dict[str, Any]:
                 "steps_to_90": steps_to_success(_curve(job), 0.9),
                 "wall_s": result.get("wall_s"),
                 "error": result.get("error") or item.get("error"),
+                "round": item.get("round", 1),
+                "parent": item.get("parent"),
+                "diagnosis": _diagnosis(job),
             }
         )
     baselines = []
@@ -147,7 +150,20 @@ def build_report(run_dir: str | Path) -> dict[str, Any]:
         "llm": _ledger_totals(run),
         "llm_model": config.get("llm", {}).get("model", "replay"),
     }
+    rounds = state.get("rounds")
+    if isinstance(rounds, list) and rounds:
+        report["rounds"] = [r for r in rounds if isinstance(r, dict)]
     return report
+
+
+def _diagnosis(job: Path) -> dict[str, Any] | None:
+    """A candidate's ``diagnosis.json`` with its findings in words, or ``None``."""
+    from pcframework.train.diagnose import findings
+
+    data = _maybe(job / "diagnosis.json")
+    if data is None:
+        return None
+    return {"findings": findings(data), "variables": data.get("variables") or []}
 
 
 def _short(text: Any, limit: int = 200) -> str:
@@ -283,6 +299,8 @@ def render_markdown(report: dict[str, Any]) -> str:
         + ".",
         "",
     ]
+    lines += _rounds_markdown(report.get("rounds") or [])
+    lines += _diagnoses_markdown(report["candidates"])
     errors = [c for c in report["candidates"] if c.get("error")]
     if errors:
         lines += ["## Rejected or failed candidates", ""]
@@ -299,6 +317,59 @@ def render_markdown(report: dict[str, Any]) -> str:
         lines += [f"![{p.stem}](plots/{p.name})" for p in sorted(plots.glob("*.png"))]
         lines.append("")
     return "\n".join(lines)
+
+
+def _rounds_markdown(rounds: list[dict[str, Any]]) -> list[str]:
+    if not rounds:
+        return []
+    lines = [
+        "## Rounds",
+        "",
+        "| round | candidates | revised from | trained to | LLM requests | tokens | cost $ |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rounds:
+        llm = r.get("llm") or {}
+        lines.append(
+            f"| {r.get('round')} | {', '.join(r.get('candidates') or []) or '-'} | "
+            f"{', '.join(r.get('parents') or []) or '-'} | {_fmt(r.get('until_steps'))} | "
+            f"{_fmt(llm.get('requests'))} | {_fmt(llm.get('tokens'))} | "
+            f"{_fmt(llm.get('cost_usd'), 4)} |"
+        )
+    notes = [f"- round {r.get('round')}: {r['note']}" for r in rounds if r.get("note")]
+    return lines + [""] + (notes + [""] if notes else [])
+
+
+def _diagnoses_markdown(candidates: list[dict[str, Any]]) -> list[str]:
+    diagnosed = [c for c in candidates if c.get("diagnosis")]
+    if not diagnosed:
+        return []
+    lines = ["## Diagnoses", ""]
+    for c in diagnosed:
+        diag = c["diagnosis"]
+        lines += [f"### {c['id']}", ""]
+        lines += [f"- {f}" for f in diag["findings"]]
+        if diag["variables"]:
+            lines += [
+                "",
+                "| variable | range reached | declared | bins visited | first at goal |"
+                " corr. with success |",
+                "|---|---|---|---|---|---|",
+            ]
+            for v in diag["variables"]:
+                seen = v.get("seen_range")
+                decl = v.get("declared_range")
+                bins = (
+                    f"{v['bins_visited']}/{v['bins']}" if v.get("bins_visited") is not None else "-"
+                )
+                lines.append(
+                    f"| {v.get('name')} | {f'{seen[0]:g}..{seen[1]:g}' if seen else '-'} | "
+                    f"{f'{decl[0]:g}..{decl[1]:g}' if decl else '-'} | {bins} | "
+                    f"{_fmt(v.get('first_at_goal_step'))} | "
+                    f"{_fmt(v.get('correlation_with_success'))} |"
+                )
+        lines.append("")
+    return lines
 
 
 def write_plots(run_dir: str | Path) -> list[Path]:

@@ -260,6 +260,7 @@ def synthesize(
     tick_budget: int = 100_000,
     smoke_timeout_s: float = 10.0,
     extra: Mapping[str, Any] | None = None,
+    messages: Sequence[Mapping[str, str]] | None = None,
 ) -> list[Candidate]:
     """Sample K programs and check, smoke-test and repair each one.
 
@@ -277,6 +278,8 @@ def synthesize(
         tick_budget: Sandbox tick budget per program call.
         smoke_timeout_s: Wall-clock limit of one smoke test.
         extra: Extra template variables.
+        messages: The first request, already rendered (e.g. a revision prompt);
+            default: the ``kind``'s prompt.
 
     Returns:
         K candidates in sample order, accepted or rejected.
@@ -295,7 +298,8 @@ def synthesize(
         raise ConfigError("no probe states to smoke-test programs on; raise program.probe_steps")
     files = _RunFiles(run_dir)
     helpers = domain.feature_library(task).functions
-    messages = render_messages(task, domain, kind=kind, user_dirs=user_dirs, extra=extra)
+    if messages is None:
+        messages = render_messages(task, domain, kind=kind, user_dirs=user_dirs, extra=extra)
     files.write(f"prompts/{kind}.txt", messages_as_text(messages))
     files.write_json(f"prompts/{kind}.json", messages)
 

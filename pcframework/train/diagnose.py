@@ -278,6 +278,7 @@ def _success_part(
         "final": _num(result.get("train_success")),
         "best": max((v for _, v in counted), default=None),
         "flattened_at_step": None,
+        "flat_value": None,
         "still_rising": None,
     }
     if part["final"] is None:
@@ -440,7 +441,9 @@ def findings(diag: dict[str, Any]) -> list[str]:
             )
         if v.get("declared_range"):
             if v.get("first_at_goal_step") is not None:
-                parts.append(f"first reached its goal end at {_steps(v['first_at_goal_step'])}")
+                parts.append(
+                    f"first reached its goal end at env step {_steps(v['first_at_goal_step'])}"
+                )
             else:
                 parts.append("never reached its goal end")
         corr = v.get("correlation_with_success")
