@@ -399,6 +399,10 @@ def run_cmd(
     selection: Annotated[
         str | None, typer.Option("--selection", help="best-of-k | halving")
     ] = None,
+    rounds: Annotated[
+        int | None,
+        typer.Option("--rounds", help="reflection rounds: diagnose, ask for revisions (1 = off)"),
+    ] = None,
     workers: Annotated[int | None, typer.Option("--workers", help="parallel trainings")] = None,
     address: Annotated[str | None, typer.Option("--address", help="Ray cluster address")] = None,
     episodes: Annotated[
@@ -440,6 +444,7 @@ def run_cmd(
         **{
             "baselines": base_list,
             "selection.method": selection,
+            "program.rounds": rounds,
             "workers": workers,
             "ray_address": address,
             "eval.episodes": episodes,

@@ -77,6 +77,11 @@ class ProgramConfig(_Model):
         call_timeout_s: Wall-clock limit of one guarded call.
         worker_memory_mb: Address space the guarded worker may add to what it
             inherits from the job.
+        rounds: Reflection rounds (``pcf run --rounds``). 1: sample K programs once
+            (the paper). R > 1: each round trains its candidates with successive
+            halving to ``steps / halving_eta``, diagnoses them and asks the LLM to
+            revise the best; the best program of any round trains to the full budget
+            (``docs/rounds.md``).
     """
 
     samples: int = Field(default=4, ge=1, le=64)
@@ -88,6 +93,7 @@ class ProgramConfig(_Model):
     guarded: bool = True
     call_timeout_s: float = Field(default=2.0, gt=0, le=600)
     worker_memory_mb: int = Field(default=1024, ge=64)
+    rounds: int = Field(default=1, ge=1, le=20)
 
 
 REWARD_PRESETS: dict[str, dict[str, Any]] = {

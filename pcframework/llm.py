@@ -52,6 +52,7 @@ __all__ = [
     "ReplyCache",
     "cache_key",
     "default_cache_dir",
+    "ledger_totals",
     "make_client",
 ]
 
@@ -179,15 +180,27 @@ class Ledger:
         """
         with self._lock:
             records = list(self.records)
-        billed = [r for r in records if not r.get("cached")]
-        return {
-            "requests": len(records),
-            "tokens": sum(r.get("tokens", 0) for r in billed),
-            "prompt_tokens": sum(r.get("prompt_tokens", 0) for r in billed),
-            "completion_tokens": sum(r.get("completion_tokens", 0) for r in billed),
-            "cost_usd": round(sum(r.get("cost_usd", 0.0) for r in billed), 8),
-            "cached": sum(1 for r in records if r.get("cached")),
-        }
+        return ledger_totals(records)
+
+
+def ledger_totals(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Sum ledger records (:meth:`Ledger.totals` of any slice of them, e.g. one round's).
+
+    Args:
+        records: Ledger records, as :meth:`Ledger.record` writes them.
+
+    Returns:
+        See :meth:`Ledger.totals`.
+    """
+    billed = [r for r in records if not r.get("cached")]
+    return {
+        "requests": len(records),
+        "tokens": sum(r.get("tokens", 0) for r in billed),
+        "prompt_tokens": sum(r.get("prompt_tokens", 0) for r in billed),
+        "completion_tokens": sum(r.get("completion_tokens", 0) for r in billed),
+        "cost_usd": round(sum(r.get("cost_usd", 0.0) for r in billed), 8),
+        "cached": sum(1 for r in records if r.get("cached")),
+    }
 
 
 # ---------------------------------------------------------------------------

@@ -244,7 +244,14 @@ def plan(config: RunConfig) -> dict[str, Any]:
     train = _training_settings(config, task)
     k = config.program.samples
     steps = train["steps"]
-    if config.selection.method == "halving":
+    reflection: list[dict[str, Any]] = []
+    if config.program.rounds > 1:
+        from pcframework.rounds import round_plan
+
+        rounds = []
+        reflection = round_plan(k, config.program.rounds, steps, config.selection.halving_eta)
+        selection_steps = sum(r["env_steps"] for r in reflection)
+    elif config.selection.method == "halving":
         rounds = halving_schedule(k, steps, config.selection.halving_eta)
         selection_steps = halving_cost(rounds)
     else:
@@ -256,6 +263,7 @@ def plan(config: RunConfig) -> dict[str, Any]:
         "steps_per_policy": steps,
         "selection": config.selection.method,
         "rounds": [r.__dict__ for r in rounds],
+        "reflection_rounds": reflection,
         "selection_env_steps": selection_steps,
         "best_of_k_env_steps": k * steps,
         "baselines": list(config.baselines),
@@ -355,23 +363,6 @@ def run(
             by_id = {p["job_id"]: r for p, r in zip(todo, results, strict=True)}
             return [by_id.get(p["job_id"]) or _load_result(p) for p in payloads]
 
-        ok = [c for c in candidates if c["status"] == "ok" and not c.get("duplicate_of")]
-        cand_payloads = {
-            c["id"]: _payload(
-                "train",
-                c["id"],
-                run=rd,
-                config=config,
-                task=task_obj,
-                domain=domain,
-                seed=_train_seed(config.seed, i),
-                source=c["source"],
-                program_kind="progress",
-                reward=reward,
-                until_steps=train["steps"],
-            )
-            for i, c in enumerate(ok)
-        }
         early_baselines = [b for b in config.baselines if not REWARD_PRESETS[b]["uses_program"]]
         base_payloads = {
             b: _payload(
@@ -389,21 +380,45 @@ def run(
             )
             for b in early_baselines
         }
-        results: dict[str, dict[str, Any]] = {}
-        selection_log: list[dict[str, Any]] = []
-        if config.selection.method == "halving" and len(cand_payloads) > 1:
-            results, selection_log = _halving(
-                launch, cand_payloads, base_payloads, config, train["steps"], say
-            )
-        else:
-            all_results = launch(list(cand_payloads.values()) + list(base_payloads.values()))
-            for p, r in zip(
-                list(cand_payloads.values()) + list(base_payloads.values()),
-                all_results,
-                strict=True,
-            ):
-                results[p["job_id"]] = r
-        selected = _select(rd, candidates, results, config, selection_log)
+        from pcframework.prompt import render_revision
+        from pcframework.rounds import Training
+        from pcframework.rounds import train as train_candidates
+
+        results, selected, candidates, cand_payloads = train_candidates(
+            Training(
+                rd=rd,
+                config=config,
+                launch=launch,
+                payload_for=lambda cid, source, i: _payload(
+                    "train",
+                    cid,
+                    run=rd,
+                    config=config,
+                    task=task_obj,
+                    domain=domain,
+                    seed=_train_seed(config.seed, i),
+                    source=source,
+                    program_kind="progress",
+                    reward=reward,
+                    until_steps=train["steps"],
+                ),
+                base_payloads=base_payloads,
+                steps=train["steps"],
+                ask=lambda messages, n, where: ask_for_programs(
+                    task_obj,
+                    domain,
+                    config,
+                    kind="progress",
+                    samples=n,
+                    run_dir=where,
+                    ledger_path=rd.path / "llm" / "ledger.jsonl",
+                    messages=messages,
+                )[0],
+                render=lambda previous: render_revision(task_obj, domain, previous),
+                say=say,
+            ),
+            candidates,
+        )
         say(f"selected: {selected['id'] if selected else 'none'}")
 
         # 4. baselines that need a program
@@ -582,6 +597,7 @@ def ask_for_programs(
     samples: int,
     run_dir: Path,
     ledger_path: Path,
+    messages: list[dict[str, str]] | None = None,
 ) -> tuple[list[Any], Any]:
     """Probe states, LLM client and synthesis loop: K checked candidates of ``kind``.
 
@@ -593,6 +609,7 @@ def ask_for_programs(
         samples: How many programs to ask for.
         run_dir: Where prompts, replies and programs are written.
         ledger_path: The LLM usage ledger file.
+        messages: The first request, already rendered (a revision request).
 
     Returns:
         The candidates (``synthesize``'s) and the ledger.
@@ -620,6 +637,7 @@ def ask_for_programs(
         kind=kind,
         run_dir=run_dir,
         tick_budget=config.program.tick_budget,
+        messages=messages,
     )
     return cands, ledger
 
@@ -637,88 +655,6 @@ def _read_candidates(rd: RunDir, summary: Any) -> list[dict[str, Any]]:
         c["source"] = path.read_text(encoding="utf-8") if path.is_file() else None
         out.append(c)
     return out
-
-
-def _halving(
-    launch: Callable[[list[dict[str, Any]]], list[dict[str, Any]]],
-    cand_payloads: dict[str, dict[str, Any]],
-    base_payloads: dict[str, dict[str, Any]],
-    config: RunConfig,
-    budget: int,
-    say: Callable[[str], None],
-) -> tuple[dict[str, dict[str, Any]], list[dict[str, Any]]]:
-    from pcframework.train.select import Scored, halving_schedule, keep_best
-
-    rounds = halving_schedule(len(cand_payloads), budget, config.selection.halving_eta)
-    alive = list(cand_payloads)
-    results: dict[str, dict[str, Any]] = {}
-    log: list[dict[str, Any]] = []
-    for rnd in rounds:
-        payloads = [dict(cand_payloads[c], until_steps=rnd.until_steps) for c in alive]
-        extra = list(base_payloads.values()) if rnd.index == len(rounds) - 1 else []
-        say(f"halving round {rnd.index}: {len(alive)} candidates to {rnd.until_steps:,} steps")
-        for p, r in zip(payloads + extra, launch(payloads + extra), strict=True):
-            results[p["job_id"]] = r
-        scored = [
-            Scored(
-                c,
-                results[c].get("status") == "ok",
-                results[c].get("train_success"),
-                results[c].get("steps_to_50"),
-            )
-            for c in alive
-        ]
-        keep_n = rounds[rnd.index + 1].survivors if rnd.index + 1 < len(rounds) else 1
-        kept = [s.id for s in keep_best(scored, keep_n)]
-        log.append(
-            {
-                "round": rnd.index,
-                "until_steps": rnd.until_steps,
-                "trained": alive,
-                "scores": {s.id: s.success for s in scored},
-                "kept": kept,
-            }
-        )
-        alive = kept or alive[:1]
-        for p in cand_payloads.values():
-            if p["job_id"] in alive:
-                p["until_steps"] = rnd.until_steps
-    return results, log
-
-
-def _select(
-    rd: RunDir,
-    candidates: list[dict[str, Any]],
-    results: dict[str, dict[str, Any]],
-    config: RunConfig,
-    halving_log: list[dict[str, Any]],
-) -> dict[str, Any] | None:
-    from pcframework.train.select import Scored, best_of
-
-    scored = []
-    for c in candidates:
-        r = results.get(c["id"])
-        if r is None:
-            continue
-        scored.append(
-            Scored(c["id"], r.get("status") == "ok", r.get("train_success"), r.get("steps_to_50"))
-        )
-    if halving_log:
-        final = set(halving_log[-1]["trained"])
-        scored = [s for s in scored if s.id in final]
-    best = best_of(scored)
-    data = {
-        "method": config.selection.method,
-        "criterion": f"training success over the last {config.selection.window_episodes} episodes",
-        "scores": {s.id: s.success for s in scored},
-        "selected": best.id if best else None,
-        "rounds": halving_log,
-    }
-    write_json(rd.path / "selection.json", data)
-    rd.mark("selection", data["selected"])
-    if best is None:
-        return None
-    return next(c for c in candidates if c["id"] == best.id)
 
 
 def _baseline_program(
