@@ -11,6 +11,7 @@ nav:
   - LLMs: llm.md
   - Prompt templates: prompts.md
   - Reward strategies: strategies.md
+  - Rounds and diagnoses: rounds.md
   - Writing a domain plugin: writing-a-domain.md
   - Domains:
       - MiniGrid: domains/minigrid.md

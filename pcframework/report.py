@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from pcframework.errors import RunDirError
-from pcframework.runs import inside, read_json, read_jsonl, write_json, write_text
+from pcframework.runs import inside, read_jsonl, read_object, write_json, write_text
 from pcframework.train.callbacks import steps_to_success
 
 __all__ = ["build_report", "render_markdown", "write_plots", "write_report"]
@@ -19,12 +19,7 @@ __all__ = ["build_report", "render_markdown", "write_plots", "write_report"]
 
 def _maybe(path: Path) -> Any:
     """A JSON object file of the run, or ``None`` when it is absent."""
-    if not path.is_file():
-        return None
-    data = read_json(path)
-    if not isinstance(data, dict):
-        raise RunDirError(f"{path} is not a JSON object")
-    return data
+    return read_object(path)
 
 
 def _curve(job_dir: Path) -> list[dict[str, Any]]:

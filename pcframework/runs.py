@@ -39,6 +39,7 @@ __all__ = [
     "inside",
     "read_json",
     "read_jsonl",
+    "read_object",
     "read_tracker_state",
     "write_json",
     "write_text",
@@ -84,6 +85,20 @@ def read_json(path: Path) -> Any:
         raise RunDirError(f"{path} is not valid JSON ({exc.msg} at line {exc.lineno})") from None
     except (UnicodeDecodeError, RecursionError):
         raise RunDirError(f"{path} is not valid JSON (not UTF-8, or nested too deeply)") from None
+
+
+def read_object(path: Path) -> dict[str, Any] | None:
+    """A JSON object file, or ``None`` when it is absent.
+
+    Raises:
+        RunDirError: The file is not valid JSON or holds something else than an object.
+    """
+    if not Path(path).is_file():
+        return None
+    data = read_json(path)
+    if not isinstance(data, dict):
+        raise RunDirError(f"{path} is not a JSON object")
+    return data
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:

@@ -32,8 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from pcframework.errors import RunDirError
-from pcframework.runs import inside, read_json, read_jsonl, write_json
+from pcframework.runs import inside, read_jsonl, read_object, write_json
 from pcframework.train.callbacks import MIN_EPISODES
 
 __all__ = [
@@ -53,15 +52,6 @@ FLAT_TOLERANCE = 0.05
 
 CURVE_POINTS = 40
 """At most this many points of the success curve are kept in the diagnosis."""
-
-
-def _object(path: Path) -> dict[str, Any] | None:
-    if not path.is_file():
-        return None
-    data = read_json(path)
-    if not isinstance(data, dict):
-        raise RunDirError(f"{path} is not a JSON object")
-    return data
 
 
 def _num(x: Any) -> float | None:
@@ -173,7 +163,7 @@ def _variable(var: dict[str, Any], episodes: list[list[Any]], j: int) -> dict[st
 
 
 def _trace_part(job: Path) -> tuple[dict[str, Any], dict[str, str]]:
-    trace = _object(job / "progress_trace.json")
+    trace = read_object(job / "progress_trace.json")
     if trace is None:
         reason = "the job wrote no progress_trace.json (it trained without a progress program)"
         return {"variables": [], "stages": []}, {"variables": reason, "stages": reason}
@@ -336,7 +326,7 @@ def diagnose(run_dir: str | Path, job_id: str, *, group: str = "candidates") -> 
     """
     run = Path(run_dir)
     job = inside(run, group, job_id)
-    result = _object(job / "result.json") or {}
+    result = read_object(job / "result.json") or {}
     curve = read_jsonl(job / "metrics.jsonl")
     unavailable: dict[str, str] = {}
     if not result:
