@@ -226,9 +226,16 @@ def _say_failures(
     """Say on the console when every candidate of a round failed its checks or stalled."""
     from pcframework.train.diagnose import STALLED_BELOW
 
-    if candidates and not _trainable(candidates):
-        reasons = "; ".join(f"{c['id']}: {c.get('error') or c['status']}" for c in candidates)
-        note = f"all {len(candidates)} candidates failed their checks ({reasons})"
+    rejected = [c for c in candidates if c["status"] != "ok"]
+    if candidates and not _trainable(candidates) and not rejected:
+        same = ", ".join(f"{c['id']} = {c['duplicate_of']}" for c in candidates)
+        note = f"all {len(candidates)} candidates repeat earlier programs ({same})"
+    elif candidates and not _trainable(candidates):
+        reasons = "; ".join(
+            f"{c['id']}: {c.get('error') or 'same as ' + str(c.get('duplicate_of'))}"
+            for c in candidates
+        )
+        note = f"no candidate is left to train: {len(rejected)} failed their checks ({reasons})"
     elif trained and all(d.get("stalled") for d in trained.values()):
         best = max((d["success"]["final"] or 0.0) for d in trained.values())
         note = (
