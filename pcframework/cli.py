@@ -421,7 +421,21 @@ def run_cmd(
     from pcframework.pipeline import plan, run
 
     if resume is not None:
-        result = run(resume=resume, progress=_tty(), log=typer.echo)
+        given = {
+            "TASK": task, "--samples": samples, "--steps": steps, "--seeds": seeds,
+            "--seed": seed, "--out": out, "--executor": executor, "--reward": reward,
+            "--binning": binning, "--bonus": bonus, "--baselines": baselines,
+            "--selection": selection, "--rounds": rounds, "--workers": workers,
+            "--episodes": episodes, "--set": set_ or None, "--dry-run": dry_run or None,
+        }  # fmt: skip
+        fixed = [name for name, value in given.items() if value is not None]
+        if fixed:
+            raise ConfigError(
+                f"--resume continues a run as its config.toml says; drop {', '.join(fixed)} "
+                "(only --config, --model, --api-base and --address apply to a resumed run)"
+            )
+        mine = _config(config, model=model, api_base=api_base, ray_address=address)
+        result = run(config=mine, resume=resume, progress=_tty(), log=typer.echo)
         _say_results(result)
         return
     if task is None and config is None:

@@ -25,6 +25,7 @@ from pcframework.config import (
     REWARD_PRESETS,
     RewardConfig,
     RunConfig,
+    config_for_resume,
     dump_config,
     load_config,
     with_task_defaults,
@@ -324,7 +325,10 @@ def run(
     say = log or (lambda _msg: None)
     if resume is not None:
         rd = RunDir.open(resume)
-        config = load_config(rd.config_path)
+        # the run directory may come from elsewhere: it never decides where data goes
+        config, notes = config_for_resume(load_config(rd.config_path), config)
+        for note in notes:
+            say(note)
     else:
         config = (config or RunConfig()).model_copy(deep=True)
         if task is not None:

@@ -83,6 +83,12 @@ def test_resume_of_a_folder_that_is_not_a_run(tmp_path):
     assert "is not a run directory" in line
 
 
+def test_resume_refuses_options_that_would_change_the_run(tmp_path):
+    line = one_error_line(pcf("run", "--resume", str(tmp_path), "--steps", "5", "--samples", "2"))
+    assert "drop --samples, --steps" in line
+    assert "only --config, --model, --api-base and --address apply" in line
+
+
 @pytest.mark.parametrize("command", [["domains"], ["tasks", "minigrid"], ["strategies"]])
 def test_listing_commands_exit_zero(command):
     proc = pcf(*command)

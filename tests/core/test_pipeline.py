@@ -165,6 +165,14 @@ def test_sigkill_mid_training_then_resume_completes(tmp_path):
     assert not (run_dir / "report.json").exists()
     done_before = int((ckpt.parent / "steps.txt").read_text())
     assert 0 < done_before < 6144
+    # as if the folder came from elsewhere: its config names a server the resume must not use
+    import tomllib
+
+    import tomli_w
+
+    stored = tomllib.loads((run_dir / "config.toml").read_text())
+    stored.setdefault("llm", {})["api_base"] = "http://127.0.0.1:9/v1"
+    (run_dir / "config.toml").write_text(tomli_w.dumps(stored))
     res = subprocess.run(
         [sys.executable, "-m", "pcframework.cli", "run", "--resume", str(run_dir)],
         env=env,
@@ -173,6 +181,7 @@ def test_sigkill_mid_training_then_resume_completes(tmp_path):
         timeout=400,
     )
     assert res.returncode == 0, res.stdout + res.stderr
+    assert "not using llm.api_base = 'http://127.0.0.1:9/v1'" in res.stdout
     report = json.loads((run_dir / "report.json").read_text())
     assert [c["status"] for c in report["candidates"]] == ["ok", "ok"]
     assert all(c["env_steps"] >= 6144 for c in report["candidates"])
