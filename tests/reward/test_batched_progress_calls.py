@@ -68,7 +68,7 @@ def _venv(program: Any, *, memoize: bool, batched: bool) -> RewardVecEnvWrapper:
     )
     wrapped = RewardVecEnvWrapper(venv, binning=binning, bonus=bonus)
     if not batched:
-        for env in wrapped._base.envs:
+        for env in venv.venv.envs:  # VecMonitor -> DummyVecEnv
             while not isinstance(env, ProgressInfoWrapper):
                 env = env.env
             env.batch_calls = False
