@@ -165,7 +165,10 @@ def _variable(var: dict[str, Any], episodes: list[list[Any]], j: int) -> dict[st
 def _trace_part(job: Path) -> tuple[dict[str, Any], dict[str, str]]:
     trace = read_object(job / "progress_trace.json")
     if trace is None:
-        reason = "the job wrote no progress_trace.json (it trained without a progress program)"
+        reason = (
+            "the job wrote no progress_trace.json (it trained without a progress program, "
+            "or with a version of pcframework that did not record it)"
+        )
         return {"variables": [], "stages": []}, {"variables": reason, "stages": reason}
     raw_vars = [v for v in trace.get("variables") or [] if isinstance(v, dict)]
     episodes = [
@@ -296,6 +299,8 @@ def _success_part(
 
 def _count_part(job: Path) -> tuple[dict[str, Any], dict[str, str]]:
     path = job / "reward_state.npz"
+    if not path.is_file():  # a job still training has its last checkpoint's
+        path = job / "checkpoint" / "reward_state.npz"
     if not path.is_file():
         return {}, {"count_table": "the job wrote no reward_state.npz"}
     try:
