@@ -31,49 +31,16 @@ from collections.abc import Callable, Hashable, Mapping
 from operator import itemgetter
 from typing import Any
 
-import numpy as np
+from pcframework.plain import fingerprint
 
 __all__ = ["MemoMismatchWarning", "ProgramMemo", "fingerprint_value", "memo_for"]
-
-_ND = np.ndarray
 
 
 class MemoMismatchWarning(UserWarning):
     """A memoized program result differed from a fresh call: the memo is now off."""
 
 
-def fingerprint_value(value: Any) -> Hashable:
-    """An exact hashable stand-in for a state value.
-
-    Equal fingerprints mean equal values of the same types: ints and strings
-    stand for themselves, a tuple of ints for itself, an array by dtype, shape
-    and bytes, and anything else by a tagged ``repr`` (exact for plain numbers,
-    strings, ``None``, lists, tuples and dicts; arrays nested inside containers
-    are fingerprinted element by element).
-
-    Args:
-        value: A value of a state snapshot.
-
-    Returns:
-        The fingerprint.
-    """
-    t = type(value)
-    if t is int or t is str:
-        return value
-    if t is tuple:
-        for x in value:
-            if type(x) is not int:
-                break
-        else:
-            return value
-        return ("t", tuple(fingerprint_value(x) for x in value))
-    if t is _ND:
-        return ("a", value.dtype.str, value.shape, value.tobytes())
-    if t is list:
-        return ("l", tuple(fingerprint_value(x) for x in value))
-    if t is dict:
-        return ("d", tuple((k, fingerprint_value(v)) for k, v in value.items()))
-    return ("r", t.__name__, repr(value))
+fingerprint_value = fingerprint  # the one plain-data walk (pcframework.plain)
 
 
 class ProgramMemo:

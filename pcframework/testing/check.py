@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from pcframework import plain
 from pcframework.domain import Domain, StateField, Task
 from pcframework.errors import DomainError, UnknownNameError
 
@@ -43,7 +44,6 @@ __all__ = ["CheckReport", "check_domain"]
 Compiler = Callable[..., Any]
 Renderer = Callable[[Task, Domain], Any]
 
-_PLAIN_SCALARS = (bool, int, float, str, type(None), np.generic)
 _MAX_MESSAGE = 240
 
 
@@ -656,11 +656,11 @@ def _snapshot_checks(
             parts.append(f"undeclared keys {extra}")
         found.add(f"snapshot keys differ from state_fields: {'; '.join(parts)}")
     for key, value in a.items():
-        bad = _first_non_plain(value)
+        bad = plain.problem(value)
         if bad is not None:
             found.add(
-                f"state field {key!r} holds a {type(bad).__name__} object; snapshots hold plain "
-                "values (numbers, str, tuples, lists, dicts, numpy arrays)"
+                f"state field {key!r} holds {bad}; snapshots hold plain data (numbers, str, "
+                "tuples, lists, dicts, numeric or string arrays: see pcframework.plain)"
             )
     if not first:
         return a
@@ -685,30 +685,6 @@ def _snapshot_checks(
             "objects; copy them"
         )
     return c
-
-
-def _first_non_plain(value: Any, depth: int = 0) -> Any:
-    if depth > 20:
-        return None
-    if isinstance(value, _PLAIN_SCALARS):
-        return None
-    if isinstance(value, np.ndarray):
-        return value if value.dtype.kind not in "biufcUS" else None
-    if isinstance(value, tuple | list):
-        for item in value:
-            bad = _first_non_plain(item, depth + 1)
-            if bad is not None:
-                return bad
-        return None
-    if isinstance(value, dict):
-        for k, item in value.items():
-            bad = _first_non_plain(k, depth + 1)
-            if bad is None:
-                bad = _first_non_plain(item, depth + 1)
-            if bad is not None:
-                return bad
-        return None
-    return value
 
 
 def _mutables(value: Any, out: dict[int, str], depth: int = 0) -> None:
