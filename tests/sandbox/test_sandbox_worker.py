@@ -122,12 +122,11 @@ def test_program_errors_cross_the_process_boundary_unchanged(body, cls):
     assert isolated.value.line == in_process.value.line
 
 
-def test_isolate_first_runs_the_first_calls_in_a_worker():
-    prog = compile_program(
-        f"{HEADER}def progress(state):\n    return (pid(state),)\n", HELPERS, isolate_first=2
-    )
+def test_isolated_calls_run_in_a_worker_and_plain_calls_here():
+    prog = compile_program(f"{HEADER}def progress(state):\n    return (pid(state),)\n", HELPERS)
     here = float(os.getpid())
-    first, second, third = prog({}), prog({}), prog({})
+    first, second = run_isolated(prog, [{}, {}])
+    third = prog({})
     assert first[0] != here and second[0] != here and third[0] == here
 
 
