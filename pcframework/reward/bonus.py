@@ -18,7 +18,6 @@ the reached states of all envs.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar, Literal
 
@@ -26,8 +25,8 @@ import numpy as np
 from pydantic import Field
 
 from pcframework.errors import RewardError
-from pcframework.reward.binning import ProgressNormalizer, directions_and_targets
 from pcframework.reward.counts import CountTable, EpisodicCountTable, inverse_sqrt
+from pcframework.reward.normalize import ProgressNormalizer, directions_and_targets
 from pcframework.reward.strategy import Strategy, StrategyParams, check_coef
 
 __all__ = [
@@ -99,27 +98,6 @@ class Bonus(Strategy):
 
         Returns:
             ``float64`` bonus per env.
-        """
-        raise NotImplementedError
-
-    @property
-    def has_row_path(self) -> bool:
-        """Whether :meth:`row_bonus` is implemented (the reward core then uses it)."""
-        return False
-
-    def row_bonus(self, keys: list[int]) -> list[float]:
-        """:meth:`compute` from a list of keys, without numpy (optional).
-
-        A bonus that reads only the keys may implement it (and
-        :attr:`has_row_path`) to give exactly the values of :meth:`compute`,
-        with the same count updates, for the few keys of one vectorized step
-        at a lower cost.
-
-        Args:
-            keys: One key per env, as Python ints.
-
-        Returns:
-            One bonus per env, as Python floats.
         """
         raise NotImplementedError
 
@@ -212,26 +190,6 @@ class InverseSqrtBonus(Bonus):
         if p.scope == "episodic":  # type: ignore[attr-defined]
             return self.coef / np.sqrt(n_ep)  # type: ignore[arg-type]
         return self.coef / np.sqrt(n_run * n_ep)  # type: ignore[operator]
-
-    @property
-    def has_row_path(self) -> bool:
-        """True except with ``noveld`` (which also needs the previous keys' counts)."""
-        return not self.params.noveld  # type: ignore[attr-defined]
-
-    def row_bonus(self, keys: list[int]) -> list[float]:
-        """:meth:`compute` over a list of keys (same counts, same floats)."""
-        if self.training:
-            n_run = self.counts.update_list(keys)
-        else:
-            n_run = [n + 1 for n in self.counts.query_list(keys)]
-        coef, sqrt = self.coef, math.sqrt
-        scope = self.params.scope  # type: ignore[attr-defined]
-        if self.episodic is None:  # global scope (noveld, the other user, has no row path)
-            return [coef / sqrt(n) for n in n_run]
-        n_ep = self.episodic.update_list(keys)
-        if scope == "episodic":
-            return [coef / sqrt(n) for n in n_ep]
-        return [coef / sqrt(a * b) for a, b in zip(n_run, n_ep, strict=True)]  # combined
 
     def max_bonus(self) -> float | None:
         """``coef`` (a first visit)."""

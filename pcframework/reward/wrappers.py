@@ -26,8 +26,10 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from pcframework.errors import RewardError
-from pcframework.reward.binning import Binning, check_finite_rows
+from pcframework.reward._kernel import row_kernel
+from pcframework.reward.binning import Binning
 from pcframework.reward.bonus import Bonus
+from pcframework.reward.normalize import check_finite_rows
 from pcframework.reward.strategy import arrays_to_state, state_to_arrays
 
 __all__ = [
@@ -204,14 +206,11 @@ class _RewardCore:
             binning is not None and binning.needs == "progress"
         )
         self.needs_obs = binning is not None and binning.needs == "observation"
-        # the row path: the binning and the bonus work on Python lists of this step's
-        # values (exactly the array path's results; cheaper for the few rows of a step)
-        self.row_path = (
-            binning is not None
-            and binning.needs == "progress"
-            and binning.has_row_path
-            and bonus.has_row_path
-        )
+        # the row path: a private kernel computes this step's keys and bonuses on Python
+        # lists (exactly the public array path's results; cheaper for the few rows of a
+        # step) for the built-in strategies it knows; ``row_path = False`` turns it off
+        self.kernel = row_kernel(binning, bonus)
+        self.row_path = self.kernel is not None
         self._all = np.arange(n_envs)
         self.collapse_fraction = collapse_fraction
         self.collapse_success = collapse_success
@@ -245,6 +244,8 @@ class _RewardCore:
         if self.binning is not None:
             keys = self.binning.start(env_ids, progress, obs if self.needs_obs else None)
         self.bonus.start(env_ids, keys, progress)
+        if self.kernel is not None:
+            self.kernel.forget(env_ids)  # their first values changed
 
     def step(
         self,
@@ -268,13 +269,14 @@ class _RewardCore:
         """
         ext = rewards.tolist()
         kl: list[int] | None
-        if self.row_path:
+        kernel = self.kernel
+        if kernel is not None and self.row_path:
             try:
                 rows = [info[PROGRESS_KEY] for info in infos]
             except KeyError:
                 raise _no_progress("step info") from None
-            kl = self.binning.row_keys(rows)  # type: ignore[union-attr]
-            bl = self.bonus.row_bonus(kl)
+            kl = kernel.keys(rows)
+            bl = kernel.bonus(kl)
         else:
             progress = _progress_rows(infos, "step info") if self.needs_progress else None
             keys = None
@@ -398,6 +400,8 @@ class _RewardCore:
         self.bonus.load_state_dict(state.get("bonus", {}))
         if self.binning is not None:
             self.binning.load_state_dict(state.get("binning", {}))
+        if self.kernel is not None:
+            self.kernel.reset()
         self.steps = int(meta.get("steps", 0))
         self.episodes = int(meta.get("episodes", 0))
 

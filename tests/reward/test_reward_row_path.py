@@ -1,4 +1,4 @@
-"""The reward core's row path (Python lists) gives exactly the array path's results."""
+"""The reward core's private row kernel gives exactly the public array path's results."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import pytest
 
 from pcframework.errors import RewardError
 from pcframework.reward import build_reward_stage
+from pcframework.reward._kernel import row_kernel
 from pcframework.reward.counts import CountTable, EpisodicCountTable
 from pcframework.reward.wrappers import _RewardCore
 
@@ -110,7 +111,7 @@ def test_row_path_gives_exactly_the_array_paths_keys_bonuses_and_statistics(
     array_core.row_path = False
     a = _run(rows_core, seed=3, steps=400, freeze_at=300)
     b = _run(array_core, seed=3, steps=400, freeze_at=300)
-    assert rows_core.binning._row_cache.on  # type: ignore[union-attr]
+    assert rows_core.kernel.cache.on  # type: ignore[union-attr]
     assert a == b  # exact: keys, bonuses (floats) and totals
     sa, sb = _state(rows_core), _state(array_core)
     np.testing.assert_array_equal(sa["first"], sb["first"])
@@ -125,7 +126,7 @@ def test_row_path_gives_exactly_the_array_paths_keys_bonuses_and_statistics(
 def test_row_path_while_its_key_cache_switches_off_and_on(binning: str) -> None:
     rows_core, array_core = _core(binning, "episodic"), _core(binning, "episodic")
     array_core.row_path = False
-    cache = rows_core.binning._row_cache  # type: ignore[union-attr]
+    cache = rows_core.kernel.cache  # type: ignore[union-attr]
     cache.WINDOW, cache.OFF_WINDOWS = 60, 2  # small windows: many switches in the run
     switches = []
     tick = cache.tick
@@ -223,12 +224,16 @@ def test_a_pickled_binning_keeps_its_statistics_in_its_own_memory() -> None:
     rng = np.random.default_rng(1)
     core.start(np.arange(N_ENVS), [{"pcf_progress": r} for r in _rows(rng)], None)
     rows = _rows(rng)
-    binning = core.binning
+    binning, kernel = core.binning, core.kernel
     clone = pickle.loads(pickle.dumps(binning))
-    assert clone.row_keys(rows) == binning.row_keys(rows)  # type: ignore[union-attr]
+    clone_kernel = row_kernel(clone, core.bonus)
+    assert clone_kernel.keys(rows) == kernel.keys(rows)  # type: ignore[union-attr]
     clone.normalizer.extreme[:] = 100.0  # type: ignore[union-attr]
-    assert binning.normalizer._extreme_cells[0] != 100.0  # type: ignore[union-attr]
-    assert clone.normalizer._extreme_cells[0] == 100.0  # type: ignore[union-attr]
+    assert kernel._extreme[0] != 100.0  # type: ignore[union-attr]
+    assert clone_kernel._extreme[0] == 100.0  # type: ignore[union-attr]
+    # and a pickled kernel reads its own copy of the statistics
+    kernel_clone = pickle.loads(pickle.dumps(kernel))
+    assert kernel_clone.keys(rows) == kernel.keys(rows)
 
 
 def test_rows_given_as_lists_are_binned_without_the_key_cache() -> None:
@@ -246,4 +251,4 @@ def test_rows_given_as_lists_are_binned_without_the_key_cache() -> None:
             infos = [{"pcf_progress": r} for r in rows]
             outs.append((core.step(np.zeros(N_ENVS), None, np.zeros(N_ENVS, bool), infos), infos))
         assert outs[0] == outs[1]
-    assert not rows_core.binning._row_cache.on  # type: ignore[union-attr]
+    assert not rows_core.kernel.cache.on  # type: ignore[union-attr]
