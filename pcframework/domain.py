@@ -19,6 +19,7 @@ from typing import Any, TypeVar
 import gymnasium as gym
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from pcframework import contract
 from pcframework.errors import DomainError
 
 __all__ = [
@@ -256,12 +257,12 @@ def _annotation_text(annotation: Any) -> str:
     return getattr(annotation, "__name__", None) or str(annotation).replace("typing.", "")
 
 
-class Domain:
-    """Base class of a domain plugin.
+class Domain(contract.Domain):
+    """Base class of a domain plugin: the defaults of :class:`pcframework.contract.Domain`.
 
     Subclasses set :attr:`name`, :attr:`version` and :attr:`description` and
     implement :meth:`tasks`, :meth:`state_fields`, :meth:`snapshot` and
-    :meth:`feature_library`. :meth:`make_env` and :meth:`reference_replies`
+    :meth:`feature_library`; the contract documents every method. The others
     have defaults that most plugins keep or extend.
     """
 
@@ -278,80 +279,23 @@ class Domain:
         raise NotImplementedError
 
     def snapshot(self, env: gym.Env, task: Task) -> dict[str, Any]:
-        """Build a fresh state mapping from a live environment.
-
-        Args:
-            env: The environment, usually the outer wrapper; use ``env.unwrapped``.
-            task: The task being trained.
-
-        Returns:
-            A new dict of plain Python values and read-only numpy arrays. It must
-            not hold references to the environment's own mutable objects.
-        """
+        """Build a fresh state mapping of plain data (see the contract)."""
         raise NotImplementedError
 
     def fingerprint(self, env: gym.Env, task: Task) -> Mapping[str, Any] | None:
-        """Cheap hashable stand-ins for the snapshot's fields, or ``None`` (the default).
-
-        Used to memoize programs (:mod:`pcframework.program.memo`) without
-        building the snapshot when the fields a program reads have not changed.
-        The contract, within one process: when two calls give equal fingerprints
-        for a field, :meth:`snapshot` at those two moments gives equal values for
-        that field. With ``None`` the framework fingerprints the snapshot's values
-        itself, which is exact but needs the snapshot on every step.
-
-        Args:
-            env: The environment, as passed to :meth:`snapshot`.
-            task: The task being trained.
-
-        Returns:
-            A mapping from every field name to a hashable value, or ``None``.
-        """
+        """``None``: the framework fingerprints the snapshot (see the contract)."""
         return None
 
     def snapshotter(
         self, env: gym.Env, task: Task, fields: Sequence[str]
     ) -> Callable[[], dict[str, Any]]:
-        """A function of no arguments building a snapshot of ``env`` with ``fields`` in it.
-
-        ``pcf run`` calls it with the fields a memoized program reads (the only
-        ones it can touch), so a domain whose fields cost different amounts can
-        skip the rest. The contract: each call returns a new dict holding at
-        least ``fields``, each value equal to ``self.snapshot(env, task)[f]`` at
-        that moment (it may hold more). The default returns the whole snapshot.
-
-        Args:
-            env: One environment, the same object on every call of the result.
-            task: The task being trained.
-            fields: The state fields the program reads.
-
-        Returns:
-            The bound function.
-        """
+        """The whole snapshot, whatever the fields (see the contract)."""
         return lambda: self.snapshot(env, task)
 
     def fingerprinter(
         self, env: gym.Env, task: Task, fields: Sequence[str]
     ) -> Callable[[], tuple[Hashable, ...] | None] | None:
-        """A function of no arguments giving the fingerprints of ``fields`` for ``env``.
-
-        The memo calls it on every step instead of :meth:`fingerprint`, so a
-        domain can skip computing the fingerprints of fields the program does not
-        read. The contract: each call returns
-        ``tuple(self.fingerprint(env, task)[f] for f in fields)`` for the env's
-        state at that moment (or ``None`` where :meth:`fingerprint` would). The
-        default does exactly that; it is ``None`` when the domain does not
-        override :meth:`fingerprint`. Override it only to make it cheaper.
-
-        Args:
-            env: One environment, the same object on every call of the result
-                (bound once, after its first reset).
-            task: The task being trained.
-            fields: The state fields the program reads, in the memo's order.
-
-        Returns:
-            The bound function, or ``None`` to fingerprint the snapshot instead.
-        """
+        """The fields' part of :meth:`fingerprint`, or ``None`` if it is not overridden."""
         if type(self).fingerprint is Domain.fingerprint:
             return None
         names = tuple(fields)
@@ -370,17 +314,7 @@ class Domain:
         return FeatureLibrary()
 
     def reference_replies(self, task: Task, kind: str = "progress") -> list[ReferenceReply]:
-        """Return stored replies for the replay LLM, in the order replay hands them out.
-
-        The default reads ``replies/<task id>/*.md`` (progress programs) or
-        ``replies/<task id>/reward/*.md`` (``kind="reward"``: dense reward
-        programs for the Eureka-style baseline) next to the module that defines
-        the domain class, sorted by file name.
-
-        Args:
-            task: The task.
-            kind: ``"progress"`` or ``"reward"``.
-        """
+        """The ``replies/<task id>/[reward/]*.md`` files next to the domain's module, by name."""
         module = inspect.getmodule(type(self))
         if module is None or not getattr(module, "__file__", None):
             return []

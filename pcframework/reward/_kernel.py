@@ -55,11 +55,14 @@ def row_kernel(binning: Binning | None, bonus: Bonus) -> RowKernel | None:
     Returns:
         A :class:`RowKernel`, or ``None``.
     """
-    if type(binning) not in (ProgressBinning, JointBinning, StagedBinning):
+    builtin = (ProgressBinning, JointBinning, StagedBinning)
+    if not isinstance(binning, builtin) or type(binning) not in builtin:
         return None
-    if type(bonus) is not InverseSqrtBonus or bonus.params.noveld:  # type: ignore[attr-defined]
+    if not isinstance(bonus, InverseSqrtBonus) or type(bonus) is not InverseSqrtBonus:
         return None
-    return RowKernel(binning, bonus)  # type: ignore[arg-type]
+    if bonus.params.noveld:
+        return None
+    return RowKernel(binning, bonus)
 
 
 class KeyCache:
@@ -354,6 +357,6 @@ class RowKernel:
         if bonus.episodic is None:  # global scope (noveld, the other user, has no kernel)
             return [coef / sqrt(n) for n in n_run]
         n_ep = bonus.episodic.update_list(keys)
-        if bonus.params.scope == "episodic":  # type: ignore[attr-defined]
+        if bonus.params.scope == "episodic":
             return [coef / sqrt(n) for n in n_ep]
         return [coef / sqrt(a * b) for a, b in zip(n_run, n_ep, strict=True)]  # combined

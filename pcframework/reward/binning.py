@@ -18,11 +18,13 @@ of all envs after each step.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Generic, Literal, TypeVar
 
 import numpy as np
 from pydantic import Field
 
+from pcframework import contract
+from pcframework.contract import P
 from pcframework.errors import RewardError
 from pcframework.reward.normalize import ProgressNormalizer, directions_and_targets
 from pcframework.reward.strategy import Strategy, StrategyParams, variable_attr
@@ -57,7 +59,7 @@ def stage_ranks(variables: Sequence[Any]) -> list[int]:
     return [lookup.get(s, 0) for s in stages]
 
 
-class Binning(Strategy):
+class Binning(Strategy[P], contract.Binning[P]):
     """Base class of binnings: turns states into integer keys for a count table.
 
     Subclasses implement :meth:`setup`, :meth:`start`, :meth:`keys` and
@@ -136,7 +138,10 @@ class _ProgressBinningParams(StrategyParams):
     )
 
 
-class _NormalizedBinning(Binning):
+_PB = TypeVar("_PB", bound=_ProgressBinningParams)
+
+
+class _NormalizedBinning(Binning[_PB], Generic[_PB]):
     """Shared part of the progress-based binnings: normalization and per-variable bins."""
 
     Params: ClassVar[type[StrategyParams]] = _ProgressBinningParams
@@ -156,22 +161,19 @@ class _NormalizedBinning(Binning):
         p = self.params
         if not variables:
             raise RewardError(f"binning {self.name!r} needs a program with at least one variable")
-        directions, targets = directions_and_targets(variables, p.use_declared_range)  # type: ignore[attr-defined]
+        directions, targets = directions_and_targets(variables, p.use_declared_range)
         self.normalizer = ProgressNormalizer(directions, n_envs, targets)
         self.normalizer.training = self.training
         self.ranks = stage_ranks(variables)
-        if p.bins_per_variable is not None:  # type: ignore[attr-defined]
-            bins = list(p.bins_per_variable)  # type: ignore[attr-defined]
+        if p.bins_per_variable is not None:
+            bins = list(p.bins_per_variable)
             if len(bins) != len(variables) or min(bins) < 1:
                 raise RewardError(
                     f"binning {self.name!r}: bins_per_variable needs {len(variables)} positive "
                     f"integers, one per variable, got {bins}"
                 )
         else:
-            bins = [
-                max(1, round(p.bins * p.stage_factor**r))  # type: ignore[attr-defined]
-                for r in self.ranks
-            ]
+            bins = [max(1, round(p.bins * p.stage_factor**r)) for r in self.ranks]
         self.bins = np.asarray(bins, dtype=np.int64)
         self._bins_f = self.bins.astype(np.float64)
         self._bins_max = self.bins - 1
@@ -218,7 +220,7 @@ class _NormalizedBinning(Binning):
         self.normalizer.load_state_dict(state["normalizer"])
 
 
-class ProgressBinning(_NormalizedBinning):
+class ProgressBinning(_NormalizedBinning[_ProgressBinningParams]):
     """Paper heuristic: key = sum of per-variable uniform bins of normalized progress.
 
     Variable ``i`` of stage rank ``r`` gets ``n_i = round(bins * stage_factor**r)``
@@ -237,7 +239,7 @@ class ProgressBinning(_NormalizedBinning):
         return np.add.reduce(self.discretize(u), axis=1)
 
 
-class JointBinning(_NormalizedBinning):
+class JointBinning(_NormalizedBinning[_ProgressBinningParams]):
     """Go-Explore style cells: key = the tuple of per-variable bins (mixed radix)."""
 
     name: ClassVar[str] = "joint"
@@ -282,7 +284,7 @@ class _StagedParams(_ProgressBinningParams):
     )
 
 
-class StagedBinning(_NormalizedBinning):
+class StagedBinning(_NormalizedBinning[_StagedParams]):
     """Sub-task keys: index of the first unfinished stage plus the bin within it.
 
     Stages come from the variables' ``stage`` declarations (without any, each
@@ -324,7 +326,7 @@ class StagedBinning(_NormalizedBinning):
         widths = self._bins_max @ member + 1  # keys per stage
         self.offsets = np.concatenate([[0], np.cumsum(widths)]).astype(np.int64)
         self.n_stages = n_stages
-        self.threshold = float(self.params.done_threshold) - 1e-12  # type: ignore[attr-defined]
+        self.threshold = float(self.params.done_threshold) - 1e-12
         self.stage_of = [int(st) for st in stage_of]
 
     @property
@@ -361,7 +363,7 @@ class _SimHashParams(StrategyParams):
     seed: int | None = Field(default=None, description="projection seed (default: the run seed)")
 
 
-class SimHashBinning(Binning):
+class SimHashBinning(Binning[_SimHashParams]):
     """#Exploration baseline: k-bit sign of a fixed Gaussian projection of the observation.
 
     ``key = sum_j [ (A x)_j > 0 ] * 2**j`` with ``A`` a ``k x D`` matrix of
@@ -401,16 +403,16 @@ class SimHashBinning(Binning):
         else:
             dim = _size(observation_space)
         p = self.params
-        proj_seed = seed if p.seed is None else p.seed  # type: ignore[attr-defined]
+        proj_seed = seed if p.seed is None else p.seed
         rng = np.random.default_rng(proj_seed)
         self.dim = dim
-        self.projection = rng.standard_normal((dim, p.k))  # type: ignore[attr-defined]
-        self._weights = np.left_shift(np.int64(1), np.arange(p.k, dtype=np.int64))  # type: ignore[attr-defined]
+        self.projection = rng.standard_normal((dim, p.k))
+        self._weights = np.left_shift(np.int64(1), np.arange(p.k, dtype=np.int64))
 
     @property
     def key_space_size(self) -> int | None:
         """``2**k``."""
-        return 1 << int(self.params.k)  # type: ignore[attr-defined]
+        return 1 << int(self.params.k)
 
     def hash(self, observations: Any, rows: int) -> np.ndarray:
         """Keys of a batch of ``rows`` observations."""

@@ -19,11 +19,13 @@ the reached states of all envs.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Generic, Literal, TypeVar
 
 import numpy as np
 from pydantic import Field
 
+from pcframework import contract
+from pcframework.contract import P
 from pcframework.errors import RewardError
 from pcframework.reward.counts import CountTable, EpisodicCountTable, inverse_sqrt
 from pcframework.reward.normalize import ProgressNormalizer, directions_and_targets
@@ -39,7 +41,7 @@ __all__ = [
 ]
 
 
-class Bonus(Strategy):
+class Bonus(Strategy[P], contract.Bonus[P]):
     """Base class of bonuses.
 
     Class attributes say what a bonus needs: ``requires_binning`` (keys from a
@@ -120,7 +122,7 @@ class _InverseSqrtParams(StrategyParams):
     noveld_alpha: float = Field(default=0.5, ge=0.0, le=10.0, description="NovelD's alpha")
 
 
-class InverseSqrtBonus(Bonus):
+class InverseSqrtBonus(Bonus[_InverseSqrtParams]):
     """Count bonus coef / sqrt(N(key)) with global, episodic or combined scope.
 
     ``global``: ``coef / sqrt(N_run(key))``, counts over the whole training (paper);
@@ -142,7 +144,7 @@ class InverseSqrtBonus(Bonus):
     def __init__(self, coef: float, **params: Any) -> None:
         super().__init__(coef, **params)
         p = self.params
-        if p.noveld and p.scope != "global":  # type: ignore[attr-defined]
+        if p.noveld and p.scope != "global":
             raise RewardError(
                 "bonus 'inverse-sqrt': noveld=True uses global novelty with an episodic "
                 "first-visit gate; set scope='global'"
@@ -156,7 +158,7 @@ class InverseSqrtBonus(Bonus):
         p = self.params
         self.counts = CountTable(key_space_size)
         self.episodic: EpisodicCountTable | None = None
-        if p.scope != "global" or p.noveld:  # type: ignore[attr-defined]
+        if p.scope != "global" or p.noveld:
             self.episodic = EpisodicCountTable(n_envs, key_space_size)
         self._prev_keys = np.zeros(n_envs, dtype=np.int64)
 
@@ -178,16 +180,16 @@ class InverseSqrtBonus(Bonus):
         p = self.params
         n_run = self.counts.update(keys) if self.training else self.counts.query(keys) + 1
         n_ep = self.episodic.update(keys) if self.episodic is not None else None
-        if p.noveld:  # type: ignore[attr-defined]
+        if p.noveld:
             prev = inverse_sqrt(self.counts.query(self._prev_keys))
-            diff = inverse_sqrt(n_run) - p.noveld_alpha * prev  # type: ignore[attr-defined]
+            diff = inverse_sqrt(n_run) - p.noveld_alpha * prev
             bonus = np.maximum(diff, 0.0) * (n_ep == 1)
             self._prev_keys[:] = keys
             return self.coef * bonus
         # counts here are >= 1: they include the visit being rewarded
-        if p.scope == "global":  # type: ignore[attr-defined]
+        if p.scope == "global":
             return self.coef / np.sqrt(n_run)
-        if p.scope == "episodic":  # type: ignore[attr-defined]
+        if p.scope == "episodic":
             return self.coef / np.sqrt(n_ep)  # type: ignore[arg-type]
         return self.coef / np.sqrt(n_run * n_ep)  # type: ignore[operator]
 
@@ -216,7 +218,7 @@ class InverseSqrtBonus(Bonus):
             self.episodic.load_state_dict(state["episodic"])
 
 
-class NoBonus(Bonus):
+class NoBonus(Bonus[StrategyParams]):
     """No bonus: the sparse task reward only (baseline)."""
 
     name: ClassVar[str] = "none"
@@ -234,7 +236,10 @@ class _NormalizedParams(StrategyParams):
     )
 
 
-class _NormalizedBonus(Bonus):
+_PN = TypeVar("_PN", bound=_NormalizedParams)
+
+
+class _NormalizedBonus(Bonus[_PN], Generic[_PN]):
     """Shared part of bonuses that read normalized progress."""
 
     uses_progress: ClassVar[bool] = True
@@ -246,7 +251,7 @@ class _NormalizedBonus(Bonus):
         super().setup(variables=variables, n_envs=n_envs, key_space_size=key_space_size)
         if not variables:
             raise RewardError(f"bonus {self.name!r} needs a program with at least one variable")
-        directions, targets = directions_and_targets(variables, self.params.use_declared_range)  # type: ignore[attr-defined]
+        directions, targets = directions_and_targets(variables, self.params.use_declared_range)
         self.normalizer = ProgressNormalizer(directions, n_envs, targets)
         self.normalizer.training = self.training
 
@@ -283,7 +288,7 @@ class _DenseParams(_NormalizedParams):
     )
 
 
-class DenseProgressBonus(_NormalizedBonus):
+class DenseProgressBonus(_NormalizedBonus[_DenseParams]):
     """Normalized progress as a dense reward: coef * mean_i u_i(s') (paper's ablation)."""
 
     name: ClassVar[str] = "dense-progress"
@@ -300,7 +305,7 @@ class DenseProgressBonus(_NormalizedBonus):
     ) -> np.ndarray:
         """``coef`` times the mean (or sum) of the normalized progress."""
         u = self.normalizer(self._need(progress))
-        agg = u.mean(axis=1) if self.params.aggregate == "mean" else u.sum(axis=1)  # type: ignore[attr-defined]
+        agg = u.mean(axis=1) if self.params.aggregate == "mean" else u.sum(axis=1)
         return self.coef * agg
 
     def max_bonus(self) -> float | None:
@@ -317,7 +322,7 @@ class _DeltaParams(_NormalizedParams):
     )
 
 
-class ProgressDeltaBonus(_NormalizedBonus):
+class ProgressDeltaBonus(_NormalizedBonus[_DeltaParams]):
     """Potential-based shaping coef * (gamma * Phi(s') - Phi(s)), Phi = sum of normalized progress.
 
     ``Phi`` of a reset state is 0 (its progress equals the episode's first
@@ -346,7 +351,7 @@ class ProgressDeltaBonus(_NormalizedBonus):
     ) -> np.ndarray:
         """``coef * (gamma * Phi(s') - Phi(s))``."""
         phi = self.normalizer(self._need(progress)).sum(axis=1)
-        out = self.coef * (self.params.gamma * phi - self._prev_phi)  # type: ignore[attr-defined]
+        out = self.coef * (self.params.gamma * phi - self._prev_phi)
         self._prev_phi = phi
         return out
 
@@ -362,7 +367,7 @@ class ProgressDeltaBonus(_NormalizedBonus):
             self._prev_phi = prev.copy()
 
 
-class LLMRewardBonus(Bonus):
+class LLMRewardBonus(Bonus[StrategyParams]):
     """Eureka-style baseline: the program's single output is a dense reward, times coef.
 
     Works with a ``reward(state)`` program (no ``VARIABLES``) or a progress program

@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, ValidationError
 
+from pcframework import contract
+from pcframework.contract import P
 from pcframework.errors import RewardError
 
 __all__ = [
@@ -33,11 +35,12 @@ class StrategyParams(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
-class Strategy:
-    """Common machinery of binnings and bonuses.
+class Strategy(contract.Strategy[P]):
+    """Common machinery of binnings and bonuses (see :class:`pcframework.contract.Strategy`).
 
-    Subclasses set :attr:`name`, :attr:`kind` and :attr:`Params`, and may
-    override :meth:`state_dict` and :meth:`load_state_dict`.
+    Subclasses set :attr:`name`, :attr:`kind` and :attr:`Params` (and the type
+    parameter ``P`` to the same model), and may override :meth:`state_dict` and
+    :meth:`load_state_dict`.
 
     Args:
         **params: Constructor arguments, validated by :attr:`Params`.
@@ -51,7 +54,7 @@ class Strategy:
     Params: ClassVar[type[StrategyParams]] = StrategyParams
 
     def __init__(self, **params: Any) -> None:
-        self.params = self.validate_params(params)
+        self.params = cast(P, self.validate_params(params))
         self.training = True
 
     @classmethod
