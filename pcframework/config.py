@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -18,6 +18,7 @@ __all__ = [
     "EvalConfig",
     "LLMConfig",
     "ProgramConfig",
+    "ResolvedReward",
     "RewardConfig",
     "RunConfig",
     "SelectionConfig",
@@ -119,8 +120,8 @@ class RewardConfig(_Model):
     binning_params: dict[str, Any] = Field(default_factory=dict)
     bonus_params: dict[str, Any] = Field(default_factory=dict)
 
-    def resolved(self) -> tuple[str | None, str, bool]:
-        """Return ``(binning, bonus, uses_program)`` after applying the preset.
+    def resolved(self) -> ResolvedReward:
+        """The binning and bonus after applying the preset, and whether a program is needed.
 
         Raises:
             ConfigError: The preset is unknown.
@@ -134,7 +135,26 @@ class RewardConfig(_Model):
         spec = REWARD_PRESETS[self.preset]
         binning = self.binning if self.binning is not None else spec["binning"]
         bonus = self.bonus if self.bonus is not None else spec["bonus"]
-        return binning, bonus, bool(spec["uses_program"])
+        return ResolvedReward(binning, bonus, bool(spec["uses_program"]))
+
+
+class ResolvedReward(NamedTuple):
+    """What :meth:`RewardConfig.resolved` gives: the strategies a run uses.
+
+    Attributes:
+        binning: The binning's name, or ``None`` for a bonus without one.
+        bonus: The bonus's name.
+        uses_program: Whether the reward needs an LLM-written program.
+    """
+
+    binning: str | None
+    bonus: str
+    uses_program: bool
+
+    @property
+    def kind(self) -> Literal["progress", "reward"]:
+        """The kind of program the reward needs: a dense ``reward`` for ``llm-reward``."""
+        return "reward" if self.bonus == "llm-reward" else "progress"
 
 
 def with_task_defaults(reward: RewardConfig, defaults: Any) -> RewardConfig:
@@ -157,9 +177,11 @@ def with_task_defaults(reward: RewardConfig, defaults: Any) -> RewardConfig:
         if key not in user and value is not None:
             update[key] = value
     merged = reward.model_copy(update=update)
-    binning, bonus, _ = merged.resolved()
-    bin_defaults = dict((getattr(defaults, "binning_params", {}) or {}).get(binning or "", {}))
-    bonus_defaults = dict((getattr(defaults, "bonus_params", {}) or {}).get(bonus, {}))
+    chosen = merged.resolved()
+    bin_defaults = dict(
+        (getattr(defaults, "binning_params", {}) or {}).get(chosen.binning or "", {})
+    )
+    bonus_defaults = dict((getattr(defaults, "bonus_params", {}) or {}).get(chosen.bonus, {}))
     return merged.model_copy(
         update={
             "binning_params": {**bin_defaults, **merged.binning_params},

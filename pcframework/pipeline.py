@@ -538,8 +538,7 @@ def _synthesis_stage(
     """Ask for K programs, or read them back on resume."""
     if "synthesis" in state:
         return _read_candidates(rd, state["synthesis"])
-    _, _, uses_program = _run_reward(config, task).resolved()
-    if not uses_program:
+    if not _run_reward(config, task).resolved().uses_program:
         rd.mark("synthesis", [])
         return []
     say(f"asking {config.llm.model} for {config.program.samples} progress programs")
@@ -803,10 +802,10 @@ def train_one(
     task_obj = get_task(task)
     domain = domain_of(task_obj)
     run_reward = _run_reward(config, task_obj)
-    _, bonus, uses_program = run_reward.resolved()
-    if uses_program and not program_source:
+    chosen = run_reward.resolved()
+    if chosen.uses_program and not program_source:
         raise ConfigError(f"reward {run_reward.preset!r} needs a program: pass --program FILE")
-    kind = "reward" if bonus == "llm-reward" else "progress"
+    kind = chosen.kind
     if program_source:
         from pcframework.program import compile_program
 
@@ -825,7 +824,7 @@ def train_one(
         task=task_obj,
         domain=domain,
         seed=_train_seed(config.seed, 0),
-        source=program_source if uses_program else None,
+        source=program_source if chosen.uses_program else None,
         program_kind=kind,
         reward=_reward_spec(config, task_obj, None),
         until_steps=train["steps"],
