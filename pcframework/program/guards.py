@@ -67,62 +67,21 @@ _ARRAY_METHODS = frozenset(
         "trace", "diagonal", "swapaxes", "conj",
     }
 )  # fmt: skip
+_SET_READS = frozenset(
+    "union intersection difference symmetric_difference issubset issuperset isdisjoint copy".split()
+)
+#: The attributes a program may read, per exact type (methods that mutate are apart).
 READ_ATTRS: dict[type, frozenset[str]] = {
     dict: frozenset({"get", "keys", "values", "items", "copy"}),
     list: frozenset({"index", "count", "copy"}),
     tuple: frozenset({"index", "count"}),
-    set: frozenset(
-        {
-            "union",
-            "intersection",
-            "difference",
-            "symmetric_difference",
-            "issubset",
-            "issuperset",
-            "isdisjoint",
-            "copy",
-        }
-    ),  # fmt: skip
-    frozenset: frozenset(
-        {
-            "union",
-            "intersection",
-            "difference",
-            "symmetric_difference",
-            "issubset",
-            "issuperset",
-            "isdisjoint",
-            "copy",
-        }
-    ),  # fmt: skip
+    set: _SET_READS,
+    frozenset: _SET_READS,
     str: frozenset(
-        {
-            "lower",
-            "upper",
-            "strip",
-            "lstrip",
-            "rstrip",
-            "split",
-            "rsplit",
-            "startswith",
-            "endswith",
-            "find",
-            "rfind",
-            "index",
-            "count",
-            "isdigit",
-            "isalpha",
-            "isalnum",
-            "isspace",
-            "islower",
-            "isupper",
-            "title",
-            "capitalize",
-            "partition",
-            "rpartition",
-            "splitlines",
-        }
-    ),  # fmt: skip
+        "lower upper strip lstrip rstrip split rsplit startswith endswith find rfind index "
+        "count isdigit isalpha isalnum isspace islower isupper title capitalize partition "
+        "rpartition splitlines".split()
+    ),
     np.dtype: frozenset({"name", "kind", "itemsize"}),
     DType: frozenset({"name", "dtype"}),
 }
