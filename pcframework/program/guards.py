@@ -184,21 +184,8 @@ _OPERATORS = {
     "_gt_": (">", "nonarray"),
     "_ge_": (">=", "nonarray"),
 }
-_INPLACE_NAMES = {
-    "+=": "_add_",
-    "-=": "_sub_",
-    "*=": "_mul_",
-    "/=": "_truediv_",
-    "//=": "_floordiv_",
-    "%=": "_mod_",
-    "**=": "_pow_",
-    "<<=": "_lshift_",
-    ">>=": "_rshift_",
-    "&=": "_and_",
-    "|=": "_or_",
-    "^=": "_xor_",
-    "@=": "_matmul_",
-}
+# ``x op= y`` is computed as ``x = x op y`` by the guard of ``op`` (not for comparisons)
+_INPLACE_NAMES = {f"{op}=": name for name, (op, kind) in _OPERATORS.items() if kind != "nonarray"}
 
 
 def _operator_factory() -> Callable[[Meter], dict[str, Callable[..., Any]]]:

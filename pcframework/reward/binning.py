@@ -60,11 +60,10 @@ def stage_ranks(variables: Sequence[Any]) -> list[int]:
 
 
 class Binning(Strategy[P], contract.Binning[P]):
-    """Base class of binnings: turns states into integer keys for a count table.
+    """Base class of binnings (the contract, documented: :class:`pcframework.contract.Binning`).
 
     Subclasses implement :meth:`setup`, :meth:`start`, :meth:`keys` and
-    :attr:`key_space_size`. ``needs`` says what they read: ``"progress"`` (the
-    program's output) or ``"observation"`` (the raw observation).
+    :attr:`key_space_size`, and set ``needs``.
     """
 
     kind: ClassVar[str] = "binning"
@@ -82,46 +81,22 @@ class Binning(Strategy[P], contract.Binning[P]):
         n_envs: int,
         seed: int = 0,
     ) -> None:
-        """Size internal statistics for a run.
-
-        Args:
-            variables: The program's declared variables (``direction``, ``stage``, ...).
-            observation_space: The env's observation space.
-            n_envs: Number of vectorized envs.
-            seed: Run seed (used by random projections).
-        """
+        """Record ``n_envs``; subclasses size their statistics too."""
         self.n_envs = n_envs
 
     @property
     def key_space_size(self) -> int | None:
-        """Number of possible keys (``0 .. size-1``), or ``None`` when unbounded."""
+        """``None`` (unbounded) unless a subclass says otherwise."""
         return None
 
     def start(
         self, env_ids: np.ndarray, progress: np.ndarray | None, observations: Any
     ) -> np.ndarray:
-        """Begin episodes in ``env_ids`` and return the keys of their reset states.
-
-        Args:
-            env_ids: Envs whose episodes start.
-            progress: Their reset-state progress ``(len(env_ids), k)``, or ``None``.
-            observations: Their reset observations (rows), or ``None``.
-
-        Returns:
-            ``int64`` keys, one per env in ``env_ids``.
-        """
+        """Required: the reset states' keys (see the contract)."""
         raise NotImplementedError
 
     def keys(self, progress: np.ndarray | None, observations: Any) -> np.ndarray:
-        """Keys of the states every env reached in this step.
-
-        Args:
-            progress: Progress of all envs ``(n_envs, k)``, or ``None``.
-            observations: Observations of all envs (terminal ones for finished envs).
-
-        Returns:
-            ``int64`` keys, shape ``(n_envs,)``.
-        """
+        """Required: the reached states' keys (see the contract)."""
         raise NotImplementedError
 
 

@@ -42,14 +42,9 @@ __all__ = [
 
 
 class Bonus(Strategy[P], contract.Bonus[P]):
-    """Base class of bonuses.
+    """Base class of bonuses (the contract, documented: :class:`pcframework.contract.Bonus`).
 
-    Class attributes say what a bonus needs: ``requires_binning`` (keys from a
-    binning), ``accepts_binning`` (a binning may be given at all),
-    ``uses_progress`` (the program output in ``info["pcf_progress"]``),
-    ``needs_variables`` (with ``uses_progress``: declared variables, i.e. a
-    progress program rather than a reward program) and ``vanishes`` (a count
-    bonus that decays as states are revisited, checked for collapse).
+    The class flags default to a bonus that needs nothing but ``compute``.
 
     Args:
         coef: The coefficient lambda (finite, >= 0).
@@ -74,41 +69,26 @@ class Bonus(Strategy[P], contract.Bonus[P]):
     def setup(
         self, *, variables: Sequence[Any], n_envs: int, key_space_size: int | None = None
     ) -> None:
-        """Size internal state for a run.
-
-        Args:
-            variables: The program's declared variables.
-            n_envs: Number of vectorized envs.
-            key_space_size: The binning's key-space size (``None``: unbounded or no binning).
-        """
+        """Record ``n_envs``; subclasses size their state too."""
         self.n_envs = n_envs
 
     def start(
         self, env_ids: np.ndarray, keys: np.ndarray | None, progress: np.ndarray | None
     ) -> None:
-        """Begin episodes in ``env_ids`` (reset-state keys and progress, rows of those envs)."""
+        """Nothing to do by default."""
 
     def compute(
         self, keys: np.ndarray | None, progress: np.ndarray | None, dones: np.ndarray
     ) -> np.ndarray:
-        """Bonus for the state each env reached in this step.
-
-        Args:
-            keys: Keys of the reached states ``(n_envs,)``, or ``None`` without binning.
-            progress: Progress of the reached states ``(n_envs, k)``, or ``None``.
-            dones: Which envs' episodes ended at the reached state.
-
-        Returns:
-            ``float64`` bonus per env.
-        """
+        """Required: the bonus per env (see the contract)."""
         raise NotImplementedError
 
     def max_bonus(self) -> float | None:
-        """The largest bonus a step can get, for collapse checks (``None``: not applicable)."""
+        """``None``: no collapse checks unless a subclass says otherwise."""
         return None
 
     def stats(self) -> dict[str, float]:
-        """Statistics for logging (count-table statistics for count bonuses)."""
+        """No statistics by default."""
         return {}
 
 
