@@ -77,7 +77,7 @@ NOT_PLAIN = [
     [1, [2, {3}]],
     {"a": {"b": b"x"}},
     {object(): 1},
-    _deep(plain.MAX_DEPTH + 2),
+    _deep(plain.MAX_DEPTH + 1),
 ]
 
 
