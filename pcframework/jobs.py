@@ -145,7 +145,7 @@ def job_env_factory(payload: dict[str, Any], program: Any, *, for_eval: bool = F
         :class:`~pcframework.train.actions.ActionCast`); its ``progress_of`` attribute
         is the shared :class:`ProgressOf` (``None`` without a program).
     """
-    from pcframework.reward.wrappers import ProgressInfoWrapper
+    from pcframework.reward.progress_info import ProgressInfoWrapper
     from pcframework.train.actions import ActionCast
 
     domain = payload["domain"]

@@ -18,16 +18,17 @@ the reached states of all envs.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Generic, Literal, TypeVar
 
 import numpy as np
 from pydantic import Field
 
+from pcframework import contract
+from pcframework.contract import P
 from pcframework.errors import RewardError
-from pcframework.reward.binning import ProgressNormalizer, directions_and_targets
 from pcframework.reward.counts import CountTable, EpisodicCountTable, inverse_sqrt
+from pcframework.reward.normalize import ProgressNormalizer, directions_and_targets
 from pcframework.reward.strategy import Strategy, StrategyParams, check_coef
 
 __all__ = [
@@ -40,15 +41,10 @@ __all__ = [
 ]
 
 
-class Bonus(Strategy):
-    """Base class of bonuses.
+class Bonus(Strategy[P], contract.Bonus[P]):
+    """Base class of bonuses (the contract, documented: :class:`pcframework.contract.Bonus`).
 
-    Class attributes say what a bonus needs: ``requires_binning`` (keys from a
-    binning), ``accepts_binning`` (a binning may be given at all),
-    ``uses_progress`` (the program output in ``info["pcf_progress"]``),
-    ``needs_variables`` (with ``uses_progress``: declared variables, i.e. a
-    progress program rather than a reward program) and ``vanishes`` (a count
-    bonus that decays as states are revisited, checked for collapse).
+    The class flags default to a bonus that needs nothing but ``compute``.
 
     Args:
         coef: The coefficient lambda (finite, >= 0).
@@ -73,62 +69,26 @@ class Bonus(Strategy):
     def setup(
         self, *, variables: Sequence[Any], n_envs: int, key_space_size: int | None = None
     ) -> None:
-        """Size internal state for a run.
-
-        Args:
-            variables: The program's declared variables.
-            n_envs: Number of vectorized envs.
-            key_space_size: The binning's key-space size (``None``: unbounded or no binning).
-        """
+        """Record ``n_envs``; subclasses size their state too."""
         self.n_envs = n_envs
 
     def start(
         self, env_ids: np.ndarray, keys: np.ndarray | None, progress: np.ndarray | None
     ) -> None:
-        """Begin episodes in ``env_ids`` (reset-state keys and progress, rows of those envs)."""
+        """Nothing to do by default."""
 
     def compute(
         self, keys: np.ndarray | None, progress: np.ndarray | None, dones: np.ndarray
     ) -> np.ndarray:
-        """Bonus for the state each env reached in this step.
-
-        Args:
-            keys: Keys of the reached states ``(n_envs,)``, or ``None`` without binning.
-            progress: Progress of the reached states ``(n_envs, k)``, or ``None``.
-            dones: Which envs' episodes ended at the reached state.
-
-        Returns:
-            ``float64`` bonus per env.
-        """
-        raise NotImplementedError
-
-    @property
-    def has_row_path(self) -> bool:
-        """Whether :meth:`row_bonus` is implemented (the reward core then uses it)."""
-        return False
-
-    def row_bonus(self, keys: list[int]) -> list[float]:
-        """:meth:`compute` from a list of keys, without numpy (optional).
-
-        A bonus that reads only the keys may implement it (and
-        :attr:`has_row_path`) to give exactly the values of :meth:`compute`,
-        with the same count updates, for the few keys of one vectorized step
-        at a lower cost.
-
-        Args:
-            keys: One key per env, as Python ints.
-
-        Returns:
-            One bonus per env, as Python floats.
-        """
+        """Required: the bonus per env (see the contract)."""
         raise NotImplementedError
 
     def max_bonus(self) -> float | None:
-        """The largest bonus a step can get, for collapse checks (``None``: not applicable)."""
+        """``None``: no collapse checks unless a subclass says otherwise."""
         return None
 
     def stats(self) -> dict[str, float]:
-        """Statistics for logging (count-table statistics for count bonuses)."""
+        """No statistics by default."""
         return {}
 
 
@@ -142,7 +102,7 @@ class _InverseSqrtParams(StrategyParams):
     noveld_alpha: float = Field(default=0.5, ge=0.0, le=10.0, description="NovelD's alpha")
 
 
-class InverseSqrtBonus(Bonus):
+class InverseSqrtBonus(Bonus[_InverseSqrtParams]):
     """Count bonus coef / sqrt(N(key)) with global, episodic or combined scope.
 
     ``global``: ``coef / sqrt(N_run(key))``, counts over the whole training (paper);
@@ -164,7 +124,7 @@ class InverseSqrtBonus(Bonus):
     def __init__(self, coef: float, **params: Any) -> None:
         super().__init__(coef, **params)
         p = self.params
-        if p.noveld and p.scope != "global":  # type: ignore[attr-defined]
+        if p.noveld and p.scope != "global":
             raise RewardError(
                 "bonus 'inverse-sqrt': noveld=True uses global novelty with an episodic "
                 "first-visit gate; set scope='global'"
@@ -178,7 +138,7 @@ class InverseSqrtBonus(Bonus):
         p = self.params
         self.counts = CountTable(key_space_size)
         self.episodic: EpisodicCountTable | None = None
-        if p.scope != "global" or p.noveld:  # type: ignore[attr-defined]
+        if p.scope != "global" or p.noveld:
             self.episodic = EpisodicCountTable(n_envs, key_space_size)
         self._prev_keys = np.zeros(n_envs, dtype=np.int64)
 
@@ -200,38 +160,18 @@ class InverseSqrtBonus(Bonus):
         p = self.params
         n_run = self.counts.update(keys) if self.training else self.counts.query(keys) + 1
         n_ep = self.episodic.update(keys) if self.episodic is not None else None
-        if p.noveld:  # type: ignore[attr-defined]
+        if p.noveld:
             prev = inverse_sqrt(self.counts.query(self._prev_keys))
-            diff = inverse_sqrt(n_run) - p.noveld_alpha * prev  # type: ignore[attr-defined]
+            diff = inverse_sqrt(n_run) - p.noveld_alpha * prev
             bonus = np.maximum(diff, 0.0) * (n_ep == 1)
             self._prev_keys[:] = keys
             return self.coef * bonus
         # counts here are >= 1: they include the visit being rewarded
-        if p.scope == "global":  # type: ignore[attr-defined]
+        if p.scope == "global":
             return self.coef / np.sqrt(n_run)
-        if p.scope == "episodic":  # type: ignore[attr-defined]
+        if p.scope == "episodic":
             return self.coef / np.sqrt(n_ep)  # type: ignore[arg-type]
         return self.coef / np.sqrt(n_run * n_ep)  # type: ignore[operator]
-
-    @property
-    def has_row_path(self) -> bool:
-        """True except with ``noveld`` (which also needs the previous keys' counts)."""
-        return not self.params.noveld  # type: ignore[attr-defined]
-
-    def row_bonus(self, keys: list[int]) -> list[float]:
-        """:meth:`compute` over a list of keys (same counts, same floats)."""
-        if self.training:
-            n_run = self.counts.update_list(keys)
-        else:
-            n_run = [n + 1 for n in self.counts.query_list(keys)]
-        coef, sqrt = self.coef, math.sqrt
-        scope = self.params.scope  # type: ignore[attr-defined]
-        if self.episodic is None:  # global scope (noveld, the other user, has no row path)
-            return [coef / sqrt(n) for n in n_run]
-        n_ep = self.episodic.update_list(keys)
-        if scope == "episodic":
-            return [coef / sqrt(n) for n in n_ep]
-        return [coef / sqrt(a * b) for a, b in zip(n_run, n_ep, strict=True)]  # combined
 
     def max_bonus(self) -> float | None:
         """``coef`` (a first visit)."""
@@ -258,7 +198,7 @@ class InverseSqrtBonus(Bonus):
             self.episodic.load_state_dict(state["episodic"])
 
 
-class NoBonus(Bonus):
+class NoBonus(Bonus[StrategyParams]):
     """No bonus: the sparse task reward only (baseline)."""
 
     name: ClassVar[str] = "none"
@@ -276,7 +216,10 @@ class _NormalizedParams(StrategyParams):
     )
 
 
-class _NormalizedBonus(Bonus):
+_PN = TypeVar("_PN", bound=_NormalizedParams)
+
+
+class _NormalizedBonus(Bonus[_PN], Generic[_PN]):
     """Shared part of bonuses that read normalized progress."""
 
     uses_progress: ClassVar[bool] = True
@@ -288,7 +231,7 @@ class _NormalizedBonus(Bonus):
         super().setup(variables=variables, n_envs=n_envs, key_space_size=key_space_size)
         if not variables:
             raise RewardError(f"bonus {self.name!r} needs a program with at least one variable")
-        directions, targets = directions_and_targets(variables, self.params.use_declared_range)  # type: ignore[attr-defined]
+        directions, targets = directions_and_targets(variables, self.params.use_declared_range)
         self.normalizer = ProgressNormalizer(directions, n_envs, targets)
         self.normalizer.training = self.training
 
@@ -325,7 +268,7 @@ class _DenseParams(_NormalizedParams):
     )
 
 
-class DenseProgressBonus(_NormalizedBonus):
+class DenseProgressBonus(_NormalizedBonus[_DenseParams]):
     """Normalized progress as a dense reward: coef * mean_i u_i(s') (paper's ablation)."""
 
     name: ClassVar[str] = "dense-progress"
@@ -342,7 +285,7 @@ class DenseProgressBonus(_NormalizedBonus):
     ) -> np.ndarray:
         """``coef`` times the mean (or sum) of the normalized progress."""
         u = self.normalizer(self._need(progress))
-        agg = u.mean(axis=1) if self.params.aggregate == "mean" else u.sum(axis=1)  # type: ignore[attr-defined]
+        agg = u.mean(axis=1) if self.params.aggregate == "mean" else u.sum(axis=1)
         return self.coef * agg
 
     def max_bonus(self) -> float | None:
@@ -359,7 +302,7 @@ class _DeltaParams(_NormalizedParams):
     )
 
 
-class ProgressDeltaBonus(_NormalizedBonus):
+class ProgressDeltaBonus(_NormalizedBonus[_DeltaParams]):
     """Potential-based shaping coef * (gamma * Phi(s') - Phi(s)), Phi = sum of normalized progress.
 
     ``Phi`` of a reset state is 0 (its progress equals the episode's first
@@ -388,7 +331,7 @@ class ProgressDeltaBonus(_NormalizedBonus):
     ) -> np.ndarray:
         """``coef * (gamma * Phi(s') - Phi(s))``."""
         phi = self.normalizer(self._need(progress)).sum(axis=1)
-        out = self.coef * (self.params.gamma * phi - self._prev_phi)  # type: ignore[attr-defined]
+        out = self.coef * (self.params.gamma * phi - self._prev_phi)
         self._prev_phi = phi
         return out
 
@@ -404,7 +347,7 @@ class ProgressDeltaBonus(_NormalizedBonus):
             self._prev_phi = prev.copy()
 
 
-class LLMRewardBonus(Bonus):
+class LLMRewardBonus(Bonus[StrategyParams]):
     """Eureka-style baseline: the program's single output is a dense reward, times coef.
 
     Works with a ``reward(state)`` program (no ``VARIABLES``) or a progress program

@@ -1,6 +1,7 @@
 """Reward wrappers: progress into ``info``, and the bonus added to the task reward.
 
-- :class:`ProgressInfoWrapper` (gymnasium, per env) calls the progress program
+- :class:`ProgressInfoWrapper` (gymnasium, per env; in :mod:`pcframework.reward.progress_info`,
+  re-exported here) calls the progress program
   after ``reset()`` and every ``step()`` (before any autoreset) and stores the
   values in ``info["pcf_progress"]``.
 - :class:`RewardVecEnvWrapper` (SB3 ``VecEnvWrapper``) bins those values, updates
@@ -17,7 +18,7 @@ from __future__ import annotations
 
 import warnings
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -26,9 +27,17 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from pcframework.errors import RewardError
-from pcframework.program.memo import PendingCall, complete_calls
-from pcframework.reward.binning import Binning, check_finite_rows
+from pcframework.reward._kernel import row_kernel
+from pcframework.reward.binning import Binning
 from pcframework.reward.bonus import Bonus
+from pcframework.reward.normalize import check_finite_rows
+from pcframework.reward.progress_info import (
+    PROGRESS_KEY,
+    ProgressInfoWrapper,
+    ProgressValues,
+    batch_progress_calls,
+    complete_pending,
+)
 from pcframework.reward.strategy import arrays_to_state, state_to_arrays
 
 __all__ = [
@@ -40,7 +49,6 @@ __all__ = [
     "find_reward_wrapper",
 ]
 
-PROGRESS_KEY = "pcf_progress"
 EXTRINSIC_KEY = "pcf_extrinsic_reward"
 BONUS_KEY = "pcf_bonus"
 KEY_KEY = "pcf_key"
@@ -48,170 +56,6 @@ KEY_KEY = "pcf_key"
 
 class BonusCollapseWarning(UserWarning):
     """The count bonus has decayed to near zero while the task is still rarely solved."""
-
-
-_NOTHING = object()  # no output seen yet
-
-
-class ProgressValues(tuple):
-    """The progress row stored in ``info["pcf_progress"]``: a tuple of floats.
-
-    It is a plain tuple in every respect except that ``copy.copy`` and
-    ``copy.deepcopy`` return it as it is (it is immutable and holds immutable
-    numbers). SB3's ``DummyVecEnv`` deep-copies every step's infos, and deep
-    copying a plain tuple of floats visits each float: about 2 us per env step,
-    most of the info dict's copy.
-    """
-
-    __slots__ = ()
-
-    def __copy__(self) -> ProgressValues:
-        return self
-
-    def __deepcopy__(self, memo: dict[int, Any]) -> ProgressValues:
-        return self
-
-
-class ProgressInfoWrapper(gym.Wrapper):
-    """Put the progress of the current state into ``info["pcf_progress"]``.
-
-    The value is a :class:`ProgressValues` tuple of floats, one per declared
-    variable: the progress function's output as it returned it (a compiled
-    program's validated output is a tuple of floats), else its values flattened.
-    A tuple costs nothing to store and cannot be changed by whoever reads the
-    info; :class:`RewardVecEnvWrapper` reads the rows of all envs in one step.
-
-    Args:
-        env: The environment.
-        progress_of: Called with the wrapped env after ``reset()`` and after every
-            ``step()``; returns one number per declared variable. For the terminal
-            step it sees the terminal state (SB3 autoresets later, outside). When
-            it has a ``bind(env)`` method (as :class:`pcframework.jobs.ProgressOf`
-            does), the function of no arguments that returns is called instead,
-            bound once on the first reset.
-    """
-
-    def __init__(self, env: gym.Env, progress_of: Callable[[gym.Env], Sequence[float]]) -> None:
-        super().__init__(env)
-        self._batch = False
-        self.progress_of = progress_of
-
-    @property
-    def progress_of(self) -> Callable[[gym.Env], Sequence[float]]:
-        """The progress function (setting it drops the binding)."""
-        return self._progress_of
-
-    @progress_of.setter
-    def progress_of(self, fn: Callable[[gym.Env], Sequence[float]]) -> None:
-        self._progress_of = fn
-        self._bound: Callable[[], Sequence[float]] | None = None
-        self._begin: Callable[[], Any] | None = None
-        self._pending: PendingCall | None = None
-        self._last_out: Any = _NOTHING
-        self._last_values = ProgressValues()
-
-    @property
-    def batch_calls(self) -> bool:
-        """Whether a miss's program call waits for one batched call of all envs.
-
-        Off by default: ``info["pcf_progress"]`` is complete when ``step()``
-        returns. :class:`RewardVecEnvWrapper` turns it on for the envs of a
-        ``DummyVecEnv`` when the progress function's bound form has ``begin()``
-        (:class:`pcframework.jobs.ProgressOf` does): a step whose result the memo
-        does not hold then leaves a :class:`~pcframework.program.memo.PendingCall`
-        in ``info``, which the vectorized wrapper completes for all envs at once
-        (one round trip to the job's guarded worker per step). The env's state
-        stays as it was until then, since a call still pending is completed before
-        the env resets.
-        """
-        return self._batch
-
-    @batch_calls.setter
-    def batch_calls(self, value: bool) -> None:
-        self._batch = bool(value)
-        self._bound = self._begin = None  # bound again, with or without begin(), on next use
-
-    def bound_progress(self) -> Callable[[], Sequence[float]]:
-        """The progress function bound to this env (bound on first use)."""
-        bound = self._bound
-        if bound is None:
-            bind = getattr(self.progress_of, "bind", None)
-            env, progress_of = self.env, self.progress_of
-            bound = self._bound = bind(env) if bind is not None else lambda: progress_of(env)
-            self._begin = getattr(bound, "begin", None) if self._batch else None
-        return bound
-
-    def _values_of(self, out: Any) -> ProgressValues:
-        """``info["pcf_progress"]`` for the output ``out``.
-
-        A tuple output is kept with its values, so the same tuple again (a memo
-        hit on an unchanged state) gives the very same values object.
-        """
-        if out is self._last_out:
-            return self._last_values
-        if type(out) is tuple:
-            self._last_out, self._last_values = out, ProgressValues(out)
-            return self._last_values
-        if type(out) is ProgressValues:
-            return out
-        return ProgressValues(np.asarray(out, dtype=np.float64).reshape(-1).tolist())
-
-    def _progress_now(self) -> Any:
-        """The current state's ``info["pcf_progress"]``: its values, or the call pending."""
-        bound = self._bound or self.bound_progress()
-        if self._begin is None:
-            return self._values_of(bound())
-        out = self._begin()
-        if type(out) is PendingCall:
-            self._pending = out
-            return out
-        return self._values_of(out)
-
-    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
-        """Reset and add the reset state's progress to ``info``."""
-        pending = self._pending
-        if pending is not None:  # the state it was made for is about to go
-            self._pending = None
-            if pending.value is None:
-                complete_calls([pending])
-        obs, info = self.env.reset(**kwargs)
-        info[PROGRESS_KEY] = self._progress_now()
-        return obs, info
-
-    def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
-        """Step and add the reached state's progress to ``info`` (in place)."""
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        if self._begin is None:
-            out = (self._bound or self.bound_progress())()
-            # the same tuple again is answered here, without a call (the common case)
-            info[PROGRESS_KEY] = (
-                self._last_values if out is self._last_out else self._values_of(out)
-            )
-        else:
-            info[PROGRESS_KEY] = self._progress_now()
-        return obs, reward, terminated, truncated, info
-
-
-def complete_pending(infos: Sequence[dict[str, Any]]) -> None:
-    """Replace every pending progress call in ``infos`` by its values, in one batch.
-
-    See :attr:`ProgressInfoWrapper.batch_calls`.
-    """
-    where = [i for i, info in enumerate(infos) if type(info.get(PROGRESS_KEY)) is PendingCall]
-    if where:
-        values = complete_calls([infos[i][PROGRESS_KEY] for i in where])
-        for i, out in zip(where, values, strict=True):
-            infos[i][PROGRESS_KEY] = ProgressValues(out)
-
-
-def _batch_progress_calls(venv: VecEnv) -> None:
-    """Turn on :attr:`ProgressInfoWrapper.batch_calls` in the envs of a ``DummyVecEnv``."""
-    for env in getattr(venv, "envs", None) or ():
-        while env is not None:
-            if isinstance(env, ProgressInfoWrapper):
-                env.batch_calls = True
-                break
-            env = getattr(env, "env", None)
 
 
 _BOOL = np.dtype(bool)
@@ -273,14 +117,11 @@ class _RewardCore:
             binning is not None and binning.needs == "progress"
         )
         self.needs_obs = binning is not None and binning.needs == "observation"
-        # the row path: the binning and the bonus work on Python lists of this step's
-        # values (exactly the array path's results; cheaper for the few rows of a step)
-        self.row_path = (
-            binning is not None
-            and binning.needs == "progress"
-            and binning.has_row_path
-            and bonus.has_row_path
-        )
+        # the row path: a private kernel computes this step's keys and bonuses on Python
+        # lists (exactly the public array path's results; cheaper for the few rows of a
+        # step) for the built-in strategies it knows; ``row_path = False`` turns it off
+        self.kernel = row_kernel(binning, bonus)
+        self.row_path = self.kernel is not None
         self._all = np.arange(n_envs)
         self.collapse_fraction = collapse_fraction
         self.collapse_success = collapse_success
@@ -314,6 +155,8 @@ class _RewardCore:
         if self.binning is not None:
             keys = self.binning.start(env_ids, progress, obs if self.needs_obs else None)
         self.bonus.start(env_ids, keys, progress)
+        if self.kernel is not None:
+            self.kernel.forget(env_ids)  # their first values changed
 
     def step(
         self,
@@ -337,13 +180,14 @@ class _RewardCore:
         """
         ext = rewards.tolist()
         kl: list[int] | None
-        if self.row_path:
+        kernel = self.kernel
+        if kernel is not None and self.row_path:
             try:
                 rows = [info[PROGRESS_KEY] for info in infos]
             except KeyError:
                 raise _no_progress("step info") from None
-            kl = self.binning.row_keys(rows)  # type: ignore[union-attr]
-            bl = self.bonus.row_bonus(kl)
+            kl = kernel.keys(rows)
+            bl = kernel.bonus(kl)
         else:
             progress = _progress_rows(infos, "step info") if self.needs_progress else None
             keys = None
@@ -467,6 +311,8 @@ class _RewardCore:
         self.bonus.load_state_dict(state.get("bonus", {}))
         if self.binning is not None:
             self.binning.load_state_dict(state.get("binning", {}))
+        if self.kernel is not None:
+            self.kernel.reset()
         self.steps = int(meta.get("steps", 0))
         self.episodes = int(meta.get("episodes", 0))
 
@@ -576,7 +422,7 @@ class RewardVecEnvWrapper(VecEnvWrapper):
         self.core.training = training
         self._base = _base_venv(venv)
         if self.core.needs_progress:
-            _batch_progress_calls(self._base)
+            batch_progress_calls(self._base)
 
     @property
     def binning(self) -> Binning | None:
