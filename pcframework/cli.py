@@ -517,13 +517,13 @@ def eval_cmd(
     program_path = rd.inside("programs", f"{sel}.py")  # refuses an id that leaves the run
     rd.job_dir(sel)
     t = get_task(cfg.task)
-    from pcframework.pipeline import _payload, _reward_spec
+    from pcframework.train.job import job_payload, reward_spec
 
     try:
         source = program_path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError):
         raise ConfigError(f"{program_path} cannot be read") from None
-    p = _payload(
+    p = job_payload(
         "eval",
         sel,
         run=rd,
@@ -533,7 +533,7 @@ def eval_cmd(
         seed=0,
         source=source,
         program_kind="progress",
-        reward=_reward_spec(cfg, t, None),
+        reward=reward_spec(cfg, t, None),
         until_steps=1,
     )
     p["eval_seeds"] = eval_seeds(cfg.seed, seeds or cfg.eval.seeds)

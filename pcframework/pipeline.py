@@ -23,17 +23,16 @@ from typing import Any
 
 from pcframework.config import (
     REWARD_PRESETS,
-    RewardConfig,
     RunConfig,
     config_for_resume,
     dump_config,
     load_config,
-    with_task_defaults,
 )
 from pcframework.domain import Domain, Task
 from pcframework.errors import ConfigError, RunDirError
 from pcframework.registry import domain_of, get_task
 from pcframework.runs import RunDir, read_json, write_json, write_text
+from pcframework.train.job import job_payload, reward_spec, run_reward, training_settings
 
 __all__ = ["RunResult", "ask_for_programs", "collect_probe_states", "plan", "run", "train_one"]
 
@@ -82,100 +81,6 @@ def collect_probe_states(
     finally:
         env.close()
     return states
-
-
-# -- job payloads -------------------------------------------------------------
-def _training_settings(config: RunConfig, task: Task) -> dict[str, Any]:
-    d = task.training
-    t = config.training
-    hyper = dict(d.hyperparams)
-    hyper.update(t.hyperparams)
-    return {
-        "algo": t.algo or d.algo,
-        "policy": d.policy,
-        "steps": t.steps or d.total_steps,
-        "n_envs": t.n_envs or d.n_envs,
-        "hyperparams": hyper,
-        "device": t.device,
-        "torch_threads": t.torch_threads,
-    }
-
-
-def _run_reward(config: RunConfig, task: Task) -> RewardConfig:
-    """The run's own reward settings: the task's reward defaults under the user's."""
-    return with_task_defaults(config.reward, task.training.reward)
-
-
-def _reward_spec(config: RunConfig, task: Task, preset: str | None) -> dict[str, Any]:
-    """The reward of a job: the run's own (``preset=None``), or a baseline preset as it is."""
-    rc = (
-        _run_reward(config, task)
-        if preset is None
-        else config.reward.model_copy(update={"preset": preset})
-    )
-    if preset is not None:  # a baseline uses its preset as it is, not the run's overrides
-        rc = rc.model_copy(update={"binning": None, "bonus": None})
-    binning, bonus, uses_program = rc.resolved()
-    coef = rc.coef if rc.coef is not None else task.training.lambda_bonus
-    if bonus in ("dense-progress", "progress-delta", "llm-reward") and rc.coef is None:
-        coef = 1.0
-    return {
-        "binning": binning,
-        "bonus": bonus,
-        "binning_params": rc.binning_params if preset is None else {},
-        "bonus_params": rc.bonus_params if preset is None else {},
-        "coef": coef,
-        "uses_program": uses_program,
-    }
-
-
-def _payload(
-    kind: str,
-    job_id: str,
-    *,
-    run: RunDir,
-    config: RunConfig,
-    task: Task,
-    domain: Domain,
-    seed: int,
-    source: str | None,
-    program_kind: str,
-    reward: dict[str, Any],
-    until_steps: int,
-) -> dict[str, Any]:
-    train = _training_settings(config, task)
-    return {
-        "kind": kind,
-        "job_id": job_id,
-        "task": task,
-        "domain": domain,
-        "out_dir": str(run.job_dir(job_id)),
-        "seed": seed,
-        "program_source": source,
-        "program_kind": program_kind,
-        "binning": reward["binning"],
-        "bonus": reward["bonus"],
-        "binning_params": reward["binning_params"],
-        "bonus_params": reward["bonus_params"],
-        "coef": reward["coef"],
-        "algo": train["algo"],
-        "policy": train["policy"],
-        "n_envs": train["n_envs"],
-        "hyperparams": train["hyperparams"],
-        "device": train["device"],
-        "torch_threads": train["torch_threads"],
-        "until_steps": until_steps,
-        "checkpoint_every": max(until_steps // 10, train["n_envs"]),
-        "window": config.selection.window_episodes,
-        "tick_budget": config.program.tick_budget,
-        "memoize": config.program.memoize,
-        "guarded": config.program.guarded,
-        "call_timeout_s": config.program.call_timeout_s,
-        "worker_memory_mb": config.program.worker_memory_mb,
-        "eval_seeds": [],
-        "eval_episodes": config.eval.episodes,
-        "deterministic": config.eval.deterministic,
-    }
 
 
 # -- progress display ---------------------------------------------------------
@@ -241,8 +146,8 @@ def plan(config: RunConfig) -> dict[str, Any]:
 
     task = get_task(config.task)
     _check_baselines(config.baselines)
-    reward = _reward_spec(config, task, None)
-    train = _training_settings(config, task)
+    reward = reward_spec(config, task, None)
+    train = training_settings(config, task)
     k = config.program.samples
     steps = train["steps"]
     reflection: list[dict[str, Any]] = []
@@ -274,7 +179,7 @@ def plan(config: RunConfig) -> dict[str, Any]:
         "n_envs": train["n_envs"],
         "algo": train["algo"],
         "reward": {
-            "preset": _run_reward(config, task).preset,
+            "preset": run_reward(config, task).preset,
             "binning": reward["binning"],
             "bonus": reward["bonus"],
             "coef": reward["coef"],
@@ -339,12 +244,12 @@ def run(
     task_obj = get_task(task if isinstance(task, Task) else config.task)
     domain = domain_of(task_obj)
     _check_baselines(config.baselines)
-    _run_reward(config, task_obj).resolved()  # validates the preset
+    run_reward(config, task_obj).resolved()  # validates the preset
     if rd is None:
         rd = RunDir.create(config.out, task_obj.name)
         write_text(rd.config_path, dump_config(config))
     say(f"run directory: {rd.path}")
-    say(f"reward: {_describe_reward(_reward_spec(config, task_obj, None))}")
+    say(f"reward: {_describe_reward(reward_spec(config, task_obj, None))}")
     t0 = time.perf_counter()
     state = rd.state()
 
@@ -356,8 +261,8 @@ def run(
     candidates = _synthesis_stage(rd, config, task_obj, domain, state, say)
 
     # 2-3. training and selection
-    train = _training_settings(config, task_obj)
-    reward = _reward_spec(config, task_obj, None)
+    train = training_settings(config, task_obj)
+    reward = reward_spec(config, task_obj, None)
     with _ProgressView(progress) as view:
 
         def launch(payloads: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -369,7 +274,7 @@ def run(
 
         early_baselines = [b for b in config.baselines if not REWARD_PRESETS[b]["uses_program"]]
         base_payloads = {
-            b: _payload(
+            b: job_payload(
                 "train",
                 f"baseline-{b}",
                 run=rd,
@@ -379,7 +284,7 @@ def run(
                 seed=_train_seed(config.seed, 0),
                 source=None,
                 program_kind="progress",
-                reward=_reward_spec(config, task_obj, b),
+                reward=reward_spec(config, task_obj, b),
                 until_steps=train["steps"],
             )
             for b in early_baselines
@@ -393,7 +298,7 @@ def run(
                 rd=rd,
                 config=config,
                 launch=launch,
-                payload_for=lambda cid, source, i: _payload(
+                payload_for=lambda cid, source, i: job_payload(
                     "train",
                     cid,
                     run=rd,
@@ -439,7 +344,7 @@ def run(
                 say(f"baseline {b} failed: {why}")
                 continue
             late_payloads.append(
-                _payload(
+                job_payload(
                     "train",
                     f"baseline-{b}",
                     run=rd,
@@ -449,7 +354,7 @@ def run(
                     seed=_train_seed(config.seed, 0),
                     source=source,
                     program_kind=kind,
-                    reward=_reward_spec(config, task_obj, b),
+                    reward=reward_spec(config, task_obj, b),
                     until_steps=train["steps"],
                 )
             )
@@ -557,7 +462,7 @@ def _synthesis_stage(
     """Ask for K programs, or read them back on resume."""
     if "synthesis" in state:
         return _read_candidates(rd, state["synthesis"])
-    if not _run_reward(config, task).resolved().uses_program:
+    if not run_reward(config, task).resolved().uses_program:
         rd.mark("synthesis", [])
         return []
     say(f"asking {config.llm.model} for {config.program.samples} progress programs")
@@ -741,10 +646,10 @@ def train_one(
     _refuse_in_spawned_import()
     task_obj = get_task(task)
     domain = domain_of(task_obj)
-    run_reward = _run_reward(config, task_obj)
-    chosen = run_reward.resolved()
+    own_reward = run_reward(config, task_obj)
+    chosen = own_reward.resolved()
     if chosen.uses_program and not program_source:
-        raise ConfigError(f"reward {run_reward.preset!r} needs a program: pass --program FILE")
+        raise ConfigError(f"reward {own_reward.preset!r} needs a program: pass --program FILE")
     kind = chosen.kind
     if program_source:
         from pcframework.program import compile_program
@@ -755,8 +660,8 @@ def train_one(
     write_text(rd.config_path, dump_config(config))
     if program_source:
         write_text(rd.programs / "program.py", program_source)
-    train = _training_settings(config, task_obj)
-    payload = _payload(
+    train = training_settings(config, task_obj)
+    payload = job_payload(
         "train",
         "train",
         run=rd,
@@ -766,7 +671,7 @@ def train_one(
         seed=_train_seed(config.seed, 0),
         source=program_source if chosen.uses_program else None,
         program_kind=kind,
-        reward=_reward_spec(config, task_obj, None),
+        reward=reward_spec(config, task_obj, None),
         until_steps=train["steps"],
     )
     from pcframework.train.executors import LocalExecutor
@@ -777,7 +682,7 @@ def train_one(
         result = executor.map(_job_entry(), [payload], poll=view.poll)[0]
     out: dict[str, Any] = {
         "task": task_obj.name,
-        "reward": run_reward.preset,
+        "reward": own_reward.preset,
         "status": result.get("status"),
         "env_steps": result.get("env_steps"),
         "train_success": result.get("train_success"),

@@ -292,14 +292,14 @@ def check_short_training(
     """
     from pcframework.config import RunConfig
     from pcframework.jobs import execute_job
-    from pcframework.pipeline import _payload, _reward_spec, _training_settings
     from pcframework.runs import RunDir
     from pcframework.train.evaluate import eval_seeds
+    from pcframework.train.job import job_payload, reward_spec, training_settings
 
     base = RunConfig(seed=seed)
     if source is None:
         base.reward.preset = "sparse"
-    train = _training_settings(base, task)
+    train = training_settings(base, task)
     n_envs = min(int(train["n_envs"]), 2)
     hyper = _short_hyperparams(train["algo"], train["hyperparams"], steps, n_envs)
     with tempfile.TemporaryDirectory(prefix="pcf-check-") as tmp:
@@ -312,7 +312,7 @@ def check_short_training(
             }
         )
         rd = RunDir.create(cfg.out, task.name)
-        payload = _payload(
+        payload = job_payload(
             "train",
             "c0",
             run=rd,
@@ -322,7 +322,7 @@ def check_short_training(
             seed=seed,
             source=source,
             program_kind="progress",
-            reward=_reward_spec(cfg, task, None),
+            reward=reward_spec(cfg, task, None),
             until_steps=steps,
         )
         payload["checkpoint_every"] = 0

@@ -1,4 +1,5 @@
-"""The house rules of pcframework/: no import cycle, no module above 700 lines.
+"""The house rules of pcframework/: no import cycle, no module above 700 lines, no
+private name imported from another pcframework module.
 
 Imports are read from the source (``ast``), function-level ones included, so a lazy
 import cannot hide a cycle; imports under ``if TYPE_CHECKING:`` never run and are
@@ -102,3 +103,47 @@ def test_no_module_above_700_lines() -> None:
         for name, path in _modules().items()
     }
     assert {n: s for n, s in sizes.items() if s > MAX_LINES and n not in KNOWN_LARGE} == {}
+
+
+def _private_imports(name: str, path: Path) -> list[str]:
+    """``from pcframework.X import _name`` in ``name`` where X is another module."""
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if not isinstance(node, ast.ImportFrom) or node.module == "__future__":
+            continue
+        if node.level:  # relative: resolve against the importing module's package
+            base = package.split(".")[: len(package.split(".")) - node.level + 1]
+            source = ".".join([*base, *([node.module] if node.module else [])])
+        else:
+            source = node.module or ""
+        if source.split(".")[0] != "pcframework" or source == name:
+            continue
+        for alias in node.names:
+            dunder = alias.name.startswith("__") and alias.name.endswith("__")
+            if alias.name.startswith("_") and not dunder:
+                found.append(f"{name}:{node.lineno}: from {source} import {alias.name}")
+    return found
+
+
+def test_no_private_name_imported_across_modules() -> None:
+    found = [
+        line for name, path in sorted(_modules().items()) for line in _private_imports(name, path)
+    ]
+    assert found == []
+
+
+def test_the_private_import_rule_sees_absolute_and_relative_imports(tmp_path: Path) -> None:
+    path = tmp_path / "mod.py"
+    path.write_text(
+        "from __future__ import annotations\n"
+        "from pcframework.pipeline import _payload, run\n"
+        "from .check import _policy\n"
+        "from pcframework.program.sandbox import __all__\n"
+        "from typer._click import exceptions\n",
+        encoding="utf-8",
+    )
+    assert _private_imports("pcframework.program.mod", path) == [
+        "pcframework.program.mod:2: from pcframework.pipeline import _payload",
+        "pcframework.program.mod:3: from pcframework.program.check import _policy",
+    ]

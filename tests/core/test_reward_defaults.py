@@ -9,8 +9,9 @@ import sys
 
 from pcframework.config import RewardConfig, load_config, with_task_defaults
 from pcframework.domain import RewardDefaults
-from pcframework.pipeline import _reward_spec, plan
+from pcframework.pipeline import plan
 from pcframework.registry import get_task
+from pcframework.train.job import reward_spec
 
 DEFAULTS = RewardDefaults(
     coef=0.05,
@@ -43,13 +44,13 @@ def test_params_of_another_strategy_do_not_leak():
 
 def test_minigrid_tasks_default_to_episodic_counts_and_global_is_one_option_away():
     task = get_task("minigrid/keycorridor-s3r3")
-    spec = _reward_spec(load_config(None, {"task": task.name}), task, None)
+    spec = reward_spec(load_config(None, {"task": task.name}), task, None)
     assert spec["bonus"] == "inverse-sqrt" and spec["bonus_params"] == {"scope": "episodic"}
     assert "docs/benchmarks/learning/README.md" in task.training.reward.note
     paper = load_config(None, {"task": task.name, "reward.bonus_params.scope": "global"})
-    assert _reward_spec(paper, task, None)["bonus_params"] == {"scope": "global"}
+    assert reward_spec(paper, task, None)["bonus_params"] == {"scope": "global"}
     # baselines train with their presets as they are
-    assert _reward_spec(load_config(None, {}), task, "simhash")["bonus_params"] == {}
+    assert reward_spec(load_config(None, {}), task, "simhash")["bonus_params"] == {}
 
 
 def test_dry_run_shows_episodic_counts_and_set_switches_to_global():
