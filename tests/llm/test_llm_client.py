@@ -252,9 +252,9 @@ def test_make_client_picks_the_client(tmp_path):
 
 
 def test_litellm_uses_local_cost_map():
-    import pcframework.llm as llm
+    from pcframework.llm import client
 
-    llm._import_litellm()
+    client._import_litellm()
     assert os.environ["LITELLM_LOCAL_MODEL_COST_MAP"] == "True"
 
 
