@@ -1,6 +1,6 @@
 """The runtime of a program: guards by type, safe builtins and ticks.
 
-RestrictedPython and :class:`~pcframework.program.check.GuardInjector` turn every
+RestrictedPython and :class:`~pcframework.program.inject.GuardInjector` turn every
 attribute read, item read and write, arithmetic operator, loop iteration and call
 of a checked program into a call of a guard in its globals. :class:`Runtime`
 builds those globals for one program and holds what they share across one call:
@@ -27,7 +27,6 @@ from RestrictedPython.Guards import guarded_iter_unpack_sequence, guarded_unpack
 
 from pcframework.errors import DomainError, ProgramCompileError
 from pcframework.plain import NUMPY_SCALAR_TYPES, SCALAR_TYPES, copy_value
-from pcframework.program.check import CATCHABLE_EXCEPTIONS
 from pcframework.program.facades import (
     MATH,
     DType,
@@ -49,6 +48,7 @@ from pcframework.program.limits import (
     check_len,
 )
 from pcframework.program.ordered import SET_TYPES, OrderedFrozenSet, OrderedSet, as_ordered
+from pcframework.program.policy import CATCHABLE_EXCEPTIONS
 
 __all__ = ["READ_ATTRS", "Runtime"]
 

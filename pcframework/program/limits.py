@@ -5,7 +5,7 @@ builtins and allocations): a :class:`Meter` counts it down, one per call. Size
 checks refuse to build arrays, sequences and integers over the caps before they
 are built. :class:`BudgetExceeded` and :class:`Violation` derive from
 ``BaseException`` so no handler a program may write can catch them (see
-``CATCHABLE_EXCEPTIONS`` in :mod:`pcframework.program.check`).
+``CATCHABLE_EXCEPTIONS`` in :mod:`pcframework.program.policy`).
 """
 
 from __future__ import annotations

@@ -99,7 +99,7 @@ def _collect_ids(value: Any, ids: set[int], depth: int = 0) -> None:
     """Add the ids of ``value`` and the containers inside it to ``ids``.
 
     Top-level values are literals of bounded depth (``MAX_LITERAL_DEPTH`` in
-    :mod:`pcframework.program.check`), far under this walk's limit.
+    :mod:`pcframework.program.declaration`), far under this walk's limit.
     """
     t = type(value)
     if t in (list, dict, set, tuple, OrderedSet) and depth < 50:

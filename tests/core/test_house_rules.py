@@ -14,7 +14,7 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parents[2] / "pcframework"
 MAX_LINES = 700
 # Above the limit still, and being split in other changes of issue 15.
-KNOWN_LARGE = {"pcframework.pipeline", "pcframework.program.check"}
+KNOWN_LARGE = {"pcframework.pipeline"}
 
 
 def _modules() -> dict[str, Path]:
