@@ -249,9 +249,9 @@ def generate(
 ) -> None:
     """Ask the LLM for K programs, check them, and write them to a run directory."""
     from pcframework.config import dump_config
-    from pcframework.pipeline import ask_for_programs
     from pcframework.registry import domain_of, get_task
     from pcframework.runs import RunDir, write_text
+    from pcframework.synthesis import ask_for_programs
 
     cfg = _config(
         config, task=task, model=model, api_base=api_base, samples=samples, seed=seed, out=out
@@ -303,9 +303,9 @@ def check(
 ) -> None:
     """Check a program and print the value ranges it gives on random rollouts."""
     source = _read_program(program)
-    from pcframework.pipeline import collect_probe_states
     from pcframework.program import compile_program, smoke_test
     from pcframework.registry import domain_of, get_task
+    from pcframework.synthesis import collect_probe_states
 
     t = get_task(task)
     dom = domain_of(t)

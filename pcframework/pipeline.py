@@ -18,6 +18,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -28,11 +29,25 @@ from pcframework.config import (
     dump_config,
     load_config,
 )
-from pcframework.domain import Domain, Task
-from pcframework.errors import ConfigError, RunDirError
+from pcframework.domain import Task
+from pcframework.errors import ConfigError
+from pcframework.progress_view import ProgressView
 from pcframework.registry import domain_of, get_task
 from pcframework.runs import RunDir, read_json, write_json, write_text
-from pcframework.train.job import job_payload, reward_spec, run_reward, training_settings
+from pcframework.synthesis import (
+    ask_for_programs,
+    baseline_program,
+    collect_probe_states,
+    synthesis_stage,
+)
+from pcframework.train.job import (
+    job_done,
+    job_payload,
+    job_result,
+    reward_spec,
+    run_reward,
+    training_settings,
+)
 
 __all__ = ["RunResult", "ask_for_programs", "collect_probe_states", "plan", "run", "train_one"]
 
@@ -48,95 +63,6 @@ class RunResult:
 
     run_dir: Path
     report: dict[str, Any]
-
-
-# -- probe states -------------------------------------------------------------
-def collect_probe_states(
-    domain: Domain, task: Task, *, episodes: int, steps: int, seed: int
-) -> list[dict[str, Any]]:
-    """Snapshots from short random rollouts, for smoke tests of candidates.
-
-    Args:
-        domain: The task's domain.
-        task: The task.
-        episodes: Rollouts.
-        steps: Steps per rollout at most.
-        seed: Seed of the first rollout.
-
-    Returns:
-        The snapshots, in order.
-    """
-    env = domain.make_env(task)
-    env.action_space.seed(seed)
-    states = []
-    try:
-        for ep in range(episodes):
-            env.reset(seed=seed + ep)
-            states.append(domain.snapshot(env, task))
-            for _ in range(steps):
-                _, _, term, trunc, _ = env.step(env.action_space.sample())
-                states.append(domain.snapshot(env, task))
-                if term or trunc:
-                    break
-    finally:
-        env.close()
-    return states
-
-
-# -- progress display ---------------------------------------------------------
-class _ProgressView:
-    """A rich progress bar per job, fed from each job's ``progress.json``."""
-
-    def __init__(self, enabled: bool) -> None:
-        self.enabled = enabled
-        self._bars: dict[str, tuple[Path, Any]] = {}
-        self._progress: Any = None
-
-    def __enter__(self) -> _ProgressView:
-        if self.enabled:
-            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-            self._progress = Progress(
-                TextColumn("{task.description:<28}"),
-                BarColumn(),
-                TextColumn("{task.completed:>9,.0f}/{task.total:,.0f} steps"),
-                TextColumn("{task.fields[success]}"),
-                TimeElapsedColumn(),
-                transient=False,
-            )
-            self._progress.start()
-        return self
-
-    def track(self, payloads: list[dict[str, Any]]) -> None:
-        if not self.enabled:
-            return
-        for p in payloads:
-            key = p["job_id"]
-            if key in self._bars:
-                bar = self._bars[key][1]
-                self._progress.update(bar, total=p["until_steps"])
-                continue
-            bar = self._progress.add_task(key, total=p["until_steps"], success="")
-            self._bars[key] = (Path(p["out_dir"]) / "progress.json", bar)
-
-    def poll(self) -> None:
-        if not self.enabled:
-            return
-        import json
-
-        for path, bar in self._bars.values():
-            try:
-                data = json.loads(path.read_text(encoding="utf-8"))
-            except (OSError, ValueError):
-                continue
-            success = data.get("success")
-            text = f"success {success:.2f}" if success is not None else ""
-            self._progress.update(bar, completed=data.get("env_steps", 0), success=text)
-
-    def __exit__(self, *exc: object) -> None:
-        if self._progress is not None:
-            self.poll()
-            self._progress.stop()
 
 
 # -- the run ------------------------------------------------------------------
@@ -258,37 +184,34 @@ def run(
     executor = make_executor(config.executor, workers=config.workers, address=config.ray_address)
 
     # 1. synthesis
-    candidates = _synthesis_stage(rd, config, task_obj, domain, state, say)
+    candidates = synthesis_stage(rd, config, task_obj, domain, state, say)
 
     # 2-3. training and selection
-    train = training_settings(config, task_obj)
-    reward = reward_spec(config, task_obj, None)
-    with _ProgressView(progress) as view:
+    steps = training_settings(config, task_obj)["steps"]
+    job = partial(
+        job_payload, "train", run=rd, config=config, task=task_obj, domain=domain, until_steps=steps
+    )
+    with ProgressView(progress) as view:
 
         def launch(payloads: list[dict[str, Any]]) -> list[dict[str, Any]]:
-            todo = [p for p in payloads if not _done(p)]
+            todo = [p for p in payloads if not job_done(p)]
             view.track(payloads)
             results = executor.map(_job_entry(), todo, poll=view.poll) if todo else []
             by_id = {p["job_id"]: r for p, r in zip(todo, results, strict=True)}
-            return [by_id.get(p["job_id"]) or _load_result(p) for p in payloads]
+            return [by_id.get(p["job_id"]) or job_result(p) for p in payloads]
 
-        early_baselines = [b for b in config.baselines if not REWARD_PRESETS[b]["uses_program"]]
         base_payloads = {
-            b: job_payload(
-                "train",
+            b: job(
                 f"baseline-{b}",
-                run=rd,
-                config=config,
-                task=task_obj,
-                domain=domain,
                 seed=_train_seed(config.seed, 0),
                 source=None,
                 program_kind="progress",
                 reward=reward_spec(config, task_obj, b),
-                until_steps=train["steps"],
             )
-            for b in early_baselines
+            for b in config.baselines
+            if not REWARD_PRESETS[b]["uses_program"]
         }
+        reward = reward_spec(config, task_obj, None)
         from pcframework.prompt import render_revision
         from pcframework.rounds import Training
         from pcframework.rounds import train as train_candidates
@@ -298,21 +221,15 @@ def run(
                 rd=rd,
                 config=config,
                 launch=launch,
-                payload_for=lambda cid, source, i: job_payload(
-                    "train",
+                payload_for=lambda cid, source, i: job(
                     cid,
-                    run=rd,
-                    config=config,
-                    task=task_obj,
-                    domain=domain,
                     seed=_train_seed(config.seed, i),
                     source=source,
                     program_kind="progress",
                     reward=reward,
-                    until_steps=train["steps"],
                 ),
                 base_payloads=base_payloads,
-                steps=train["steps"],
+                steps=steps,
                 ask=lambda messages, n, where: ask_for_programs(
                     task_obj,
                     domain,
@@ -331,61 +248,21 @@ def run(
         say(f"selected: {selected['id'] if selected else 'none'}")
 
         # 4. baselines that need a program
-        late = [b for b in config.baselines if REWARD_PRESETS[b]["uses_program"]]
-        late_payloads = []
-        for b in late:
-            source, kind, why = _baseline_program(
-                b, rd, config, task_obj, domain, candidates, selected
-            )
-            if source is None:  # recorded where the report and a resume read it
-                failed = {"status": "failed", "job_id": f"baseline-{b}", "error": why}
-                write_json(rd.job_dir(f"baseline-{b}") / "result.json", failed)
-                results[f"baseline-{b}"] = failed
-                say(f"baseline {b} failed: {why}")
-                continue
-            late_payloads.append(
-                job_payload(
-                    "train",
-                    f"baseline-{b}",
-                    run=rd,
-                    config=config,
-                    task=task_obj,
-                    domain=domain,
-                    seed=_train_seed(config.seed, 0),
-                    source=source,
-                    program_kind=kind,
-                    reward=reward_spec(config, task_obj, b),
-                    until_steps=train["steps"],
-                )
-            )
+        late_payloads = _late_baselines(
+            job,
+            lambda b: baseline_program(b, rd, config, task_obj, domain, candidates, selected),
+            rd,
+            config,
+            task_obj,
+            results,
+            say,
+        )
         for p, r in zip(late_payloads, launch(late_payloads), strict=True):
             results[p["job_id"]] = r
 
         # 5. evaluation on fresh seeds
-        from pcframework.train.evaluate import eval_seeds
-
-        seeds = eval_seeds(config.seed, config.eval.seeds)
-        eval_payloads = []
-        jobs_by_id = {p["job_id"]: p for p in cand_payloads.values()}
-        jobs_by_id.update({p["job_id"]: p for p in base_payloads.values()})
-        jobs_by_id.update({p["job_id"]: p for p in late_payloads})
-        wanted = ([selected["id"]] if selected else []) + [
-            f"baseline-{b}" for b in config.baselines
-        ]
-        for job_id in wanted:
-            if results.get(job_id, {}).get("status") != "ok":
-                continue
-            p = dict(jobs_by_id[job_id], kind="eval", eval_seeds=seeds)
-            eval_payloads.append(p)
-        evals = {}
-        todo = [p for p in eval_payloads if not (Path(p["out_dir"]) / "eval.json").is_file()]
-        if todo:
-            say(f"evaluating {len(todo)} policies on {len(seeds)} fresh seeds")
-            for p, r in zip(todo, executor.map(_job_entry(), todo), strict=True):
-                evals[p["job_id"]] = r
-        for p in eval_payloads:
-            if p["job_id"] not in evals:
-                evals[p["job_id"]] = read_json(Path(p["out_dir"]) / "eval.json")
+        jobs = [*cand_payloads.values(), *base_payloads.values(), *late_payloads]
+        seeds, evals = _evaluate(executor, config, selected, results, jobs, say)
     write_json(rd.path / "eval.json", {"seeds": seeds, "results": evals})
     rd.mark("eval")
 
@@ -397,6 +274,83 @@ def run(
     rd.mark("report")
     say(f"report: {rd.path / 'report.md'}")
     return RunResult(run_dir=rd.path, report=report)
+
+
+def _late_baselines(
+    job: Callable[..., dict[str, Any]],
+    program_for: Callable[[str], tuple[str | None, str, str]],
+    rd: RunDir,
+    config: RunConfig,
+    task: Task,
+    results: dict[str, dict[str, Any]],
+    say: Callable[[str], None],
+) -> list[dict[str, Any]]:
+    """Step 4: the jobs of the baselines that need a program (the selected one, an LLM reward).
+
+    A baseline without a program is recorded as failed in ``results`` and in its
+    ``result.json``, where the report and a resume read it.
+
+    Returns:
+        The payloads of the baselines that have a program.
+    """
+    payloads = []
+    for b in config.baselines:
+        if not REWARD_PRESETS[b]["uses_program"]:
+            continue
+        source, kind, why = program_for(b)
+        if source is None:
+            failed = {"status": "failed", "job_id": f"baseline-{b}", "error": why}
+            write_json(rd.job_dir(f"baseline-{b}") / "result.json", failed)
+            results[f"baseline-{b}"] = failed
+            say(f"baseline {b} failed: {why}")
+            continue
+        payloads.append(
+            job(
+                f"baseline-{b}",
+                seed=_train_seed(config.seed, 0),
+                source=source,
+                program_kind=kind,
+                reward=reward_spec(config, task, b),
+            )
+        )
+    return payloads
+
+
+def _evaluate(
+    executor: Any,
+    config: RunConfig,
+    selected: dict[str, Any] | None,
+    results: dict[str, dict[str, Any]],
+    jobs: list[dict[str, Any]],
+    say: Callable[[str], None],
+) -> tuple[list[int], dict[str, Any]]:
+    """Step 5: the selected policy and every baseline that trained, on fresh seeds.
+
+    An evaluation a resumed run already wrote is read back, not run again.
+
+    Returns:
+        The seeds and the evaluation results by job id.
+    """
+    from pcframework.train.evaluate import eval_seeds
+
+    seeds = eval_seeds(config.seed, config.eval.seeds)
+    jobs_by_id = {p["job_id"]: p for p in jobs}
+    wanted = ([selected["id"]] if selected else []) + [f"baseline-{b}" for b in config.baselines]
+    eval_payloads = [
+        dict(jobs_by_id[job_id], kind="eval", eval_seeds=seeds)
+        for job_id in wanted
+        if results.get(job_id, {}).get("status") == "ok"
+    ]
+    evals = {}
+    todo = [p for p in eval_payloads if not (Path(p["out_dir"]) / "eval.json").is_file()]
+    if todo:
+        say(f"evaluating {len(todo)} policies on {len(seeds)} fresh seeds")
+        for p, r in zip(todo, executor.map(_job_entry(), todo), strict=True):
+            evals[p["job_id"]] = r
+    for p in eval_payloads:
+        if p["job_id"] not in evals:
+            evals[p["job_id"]] = read_json(Path(p["out_dir"]) / "eval.json")
+    return seeds, evals
 
 
 def _refuse_in_spawned_import() -> None:
@@ -429,197 +383,6 @@ def _job_entry() -> Callable[[dict[str, Any]], dict[str, Any]]:
     from pcframework.jobs import execute_job
 
     return execute_job
-
-
-def _done(payload: dict[str, Any]) -> bool:
-    path = Path(payload["out_dir"]) / "result.json"
-    if not path.is_file():
-        return False
-    try:
-        data = read_json(path)
-    except RunDirError:
-        return False
-    if data.get("status") == "failed":
-        return True
-    return int(data.get("env_steps", 0)) >= int(payload["until_steps"])
-
-
-def _load_result(payload: dict[str, Any]) -> dict[str, Any]:
-    path = Path(payload["out_dir"]) / "result.json"
-    if path.is_file():
-        return read_json(path)
-    return {"status": "failed", "error": "no result written"}
-
-
-def _synthesis_stage(
-    rd: RunDir,
-    config: RunConfig,
-    task: Task,
-    domain: Domain,
-    state: dict[str, Any],
-    say: Callable[[str], None],
-) -> list[dict[str, Any]]:
-    """Ask for K programs, or read them back on resume."""
-    if "synthesis" in state:
-        return _read_candidates(rd, state["synthesis"])
-    if not run_reward(config, task).resolved().uses_program:
-        rd.mark("synthesis", [])
-        return []
-    say(f"asking {config.llm.model} for {config.program.samples} progress programs")
-    cands, ledger = ask_for_programs(
-        task,
-        domain,
-        config,
-        kind="progress",
-        samples=config.program.samples,
-        run_dir=rd.path,
-        ledger_path=rd.path / "llm" / "ledger.jsonl",
-    )
-    summary = []
-    for c in cands:  # synthesize wrote programs/<id>.py and <id>.json
-        summary.append(
-            {
-                "id": c.id,
-                "status": c.status,
-                "duplicate_of": c.duplicate_of,
-                "attempts": len(c.attempts),
-                "error": next((a.error for a in reversed(c.attempts) if a.error), None)
-                if c.status != "ok"
-                else None,
-                "variables": [v.name for v in c.variables],
-            }
-        )
-    rd.mark("synthesis", summary)
-    rd.mark("llm", ledger.totals())
-    ok = sum(1 for c in summary if c["status"] == "ok")
-    say(f"{ok} of {len(summary)} candidates passed the checks")
-    return _read_candidates(rd, summary)
-
-
-def ask_for_programs(
-    task: Task,
-    domain: Domain,
-    config: RunConfig,
-    *,
-    kind: str,
-    samples: int,
-    run_dir: Path,
-    ledger_path: Path,
-    messages: list[dict[str, str]] | None = None,
-) -> tuple[list[Any], Any]:
-    """Probe states, LLM client and synthesis loop: K checked candidates of ``kind``.
-
-    Args:
-        task: The task.
-        domain: Its domain.
-        config: The run config (LLM and program settings, seed).
-        kind: ``"progress"`` or ``"reward"``.
-        samples: How many programs to ask for.
-        run_dir: Where prompts, replies and programs are written.
-        ledger_path: The LLM usage ledger file.
-        messages: The first request, already rendered (a revision request).
-
-    Returns:
-        The candidates (``synthesize``'s) and the ledger.
-    """
-    from pcframework.llm import Ledger, make_client
-    from pcframework.program.synthesize import synthesize
-
-    probes = collect_probe_states(
-        domain,
-        task,
-        episodes=config.program.probe_episodes,
-        steps=config.program.probe_steps,
-        seed=config.seed,
-    )
-    ledger = Ledger(ledger_path)
-    replies = [r.text for r in _replies(domain, task, kind)]
-    client = make_client(config.llm, replies=replies, ledger=ledger)
-    cands = synthesize(
-        task,
-        domain,
-        client,
-        samples=samples,
-        repair_attempts=config.program.repair_attempts,
-        probe_states=probes,
-        kind=kind,
-        run_dir=run_dir,
-        tick_budget=config.program.tick_budget,
-        messages=messages,
-    )
-    return cands, ledger
-
-
-def _read_candidates(rd: RunDir, summary: Any) -> list[dict[str, Any]]:
-    if not isinstance(summary, list) or not all(
-        isinstance(item, dict) and type(item.get("id")) is str and type(item.get("status")) is str
-        for item in summary
-    ):
-        raise RunDirError(f"{rd.state_path}: 'synthesis' is not a list of candidates with ids")
-    out = []
-    for item in summary:
-        c = dict(item)
-        path = rd.inside("programs", f"{c['id']}.py")
-        c["source"] = path.read_text(encoding="utf-8") if path.is_file() else None
-        out.append(c)
-    return out
-
-
-def _baseline_program(
-    name: str,
-    rd: RunDir,
-    config: RunConfig,
-    task: Task,
-    domain: Domain,
-    candidates: list[dict[str, Any]],
-    selected: dict[str, Any] | None,
-) -> tuple[str | None, str]:
-    """The program a baseline trains with: the selected one, or an LLM reward.
-
-    Returns:
-        ``(source, kind, reason)``: ``source`` is ``None`` when there is no
-        program, and ``reason`` then says why, on one line.
-    """
-    if name != "llm-reward":
-        chosen = selected or next((c for c in candidates if c["status"] == "ok"), None)
-        if chosen is None:
-            return None, "progress", "no progress program passed the checks, so it has none"
-        return chosen["source"], "progress", ""
-    path = rd.path / "llm-reward" / "reward.py"
-    if path.is_file():
-        return path.read_text(encoding="utf-8"), "reward", ""
-    try:
-        cands, _ = ask_for_programs(
-            task,
-            domain,
-            config,
-            kind="reward",
-            samples=1,
-            run_dir=rd.path / "llm-reward",
-            ledger_path=rd.path / "llm" / "ledger.jsonl",
-        )
-    except Exception as exc:  # noqa: BLE001 - a baseline's failure is recorded, not fatal
-        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        why = f"no LLM-written reward: {first}"
-        write_json(rd.path / "llm-reward" / "error.json", {"error": why})
-        return None, "reward", why
-    ok = next((c for c in cands if c.status == "ok"), None)
-    if ok is None or ok.source is None:
-        last = next((a.error for c in cands for a in reversed(c.attempts) if a.error), "no reply")
-        why = f"the LLM-written reward did not pass the checks: {' '.join(str(last).split())}"
-        write_json(rd.path / "llm-reward" / "error.json", {"error": why})
-        return None, "reward", why
-    write_text(path, ok.source)
-    return ok.source, "reward", ""
-
-
-def _replies(domain: Domain, task: Task, kind: str) -> list[Any]:
-    """The domain's stored replies of ``kind`` (older plugins have progress replies only)."""
-    import inspect
-
-    if "kind" in inspect.signature(domain.reference_replies).parameters:
-        return list(domain.reference_replies(task, kind=kind))
-    return list(domain.reference_replies(task)) if kind == "progress" else []
 
 
 # -- one training (pcf train) -------------------------------------------------
@@ -677,7 +440,7 @@ def train_one(
     from pcframework.train.executors import LocalExecutor
 
     executor = LocalExecutor(1)
-    with _ProgressView(progress) as view:
+    with ProgressView(progress) as view:
         view.track([payload])
         result = executor.map(_job_entry(), [payload], poll=view.poll)[0]
     out: dict[str, Any] = {

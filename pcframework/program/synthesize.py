@@ -271,7 +271,7 @@ def synthesize(
         samples: K, the number of programs to sample (one request with ``n = K``).
         repair_attempts: Repair prompts per sample after a failed check.
         probe_states: States for the smoke test, e.g. snapshots from short random
-            rollouts of the task (``pipeline.collect_probe_states``).
+            rollouts of the task (``synthesis.collect_probe_states``).
         kind: ``"progress"`` or ``"reward"`` (Eureka-style baseline).
         run_dir: Where prompts, replies and programs are written (``None``: nowhere).
         user_dirs: User template folders.

@@ -48,7 +48,7 @@ def _err(exc: BaseException) -> str:
 def probe_states(domain: Any, task: Any) -> list[dict[str, Any]]:
     """The probe states synthesis of ``pcf run`` smoke-tests candidates on (default config)."""
     from pcframework.config import ProgramConfig, RunConfig
-    from pcframework.pipeline import collect_probe_states
+    from pcframework.synthesis import collect_probe_states
 
     cfg = ProgramConfig()
     return collect_probe_states(

@@ -8,13 +8,22 @@ and :func:`reward_spec` resolve a run's settings against the task's defaults, an
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from pcframework.config import RewardConfig, RunConfig, with_task_defaults
 from pcframework.domain import Domain, Task
-from pcframework.runs import RunDir
+from pcframework.errors import RunDirError
+from pcframework.runs import RunDir, read_json
 
-__all__ = ["job_payload", "reward_spec", "run_reward", "training_settings"]
+__all__ = [
+    "job_done",
+    "job_payload",
+    "job_result",
+    "reward_spec",
+    "run_reward",
+    "training_settings",
+]
 
 
 def training_settings(config: RunConfig, task: Task) -> dict[str, Any]:
@@ -153,3 +162,39 @@ def job_payload(
         "eval_episodes": config.eval.episodes,
         "deterministic": config.eval.deterministic,
     }
+
+
+def job_done(payload: dict[str, Any]) -> bool:
+    """Whether a job has nothing left to do: it failed, or trained to ``until_steps``.
+
+    Args:
+        payload: The job's payload.
+
+    Returns:
+        ``True`` when its ``result.json`` says so.
+    """
+    path = Path(payload["out_dir"]) / "result.json"
+    if not path.is_file():
+        return False
+    try:
+        data = read_json(path)
+    except RunDirError:
+        return False
+    if data.get("status") == "failed":
+        return True
+    return int(data.get("env_steps", 0)) >= int(payload["until_steps"])
+
+
+def job_result(payload: dict[str, Any]) -> dict[str, Any]:
+    """The result a job wrote, or a failure when it wrote none.
+
+    Args:
+        payload: The job's payload.
+
+    Returns:
+        Its ``result.json`` content.
+    """
+    path = Path(payload["out_dir"]) / "result.json"
+    if path.is_file():
+        return read_json(path)
+    return {"status": "failed", "error": "no result written"}

@@ -13,8 +13,6 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[2] / "pcframework"
 MAX_LINES = 700
-# Above the limit still, and being split in other changes of issue 15.
-KNOWN_LARGE = {"pcframework.pipeline"}
 
 
 def _modules() -> dict[str, Path]:
@@ -102,7 +100,7 @@ def test_no_module_above_700_lines() -> None:
         name: len(path.read_text(encoding="utf-8").splitlines())
         for name, path in _modules().items()
     }
-    assert {n: s for n, s in sizes.items() if s > MAX_LINES and n not in KNOWN_LARGE} == {}
+    assert {n: s for n, s in sizes.items() if s > MAX_LINES} == {}
 
 
 def _private_imports(name: str, path: Path) -> list[str]:

@@ -175,8 +175,8 @@ def test_tracker_state_is_json_and_checked(tmp_path):
 
 @pytest.mark.parametrize("bad_id", ["/tmp/elsewhere", "../../escape", "c0/../../../x", 7, None])
 def test_ids_from_a_run_directory_stay_inside_it(tmp_path, bad_id):
-    from pcframework.pipeline import _read_candidates
     from pcframework.runs import RunDir
+    from pcframework.synthesis import read_candidates
 
     rd = RunDir(tmp_path / "run")
     rd.path.mkdir()
@@ -184,7 +184,7 @@ def test_ids_from_a_run_directory_stay_inside_it(tmp_path, bad_id):
         rd.job_dir(bad_id)  # type: ignore[arg-type]
     one_line(info.value)
     with pytest.raises(RunDirError):
-        _read_candidates(rd, [{"id": bad_id, "status": "ok"}])
+        read_candidates(rd, [{"id": bad_id, "status": "ok"}])
     assert rd.job_dir("c0") == rd.path / "candidates" / "c0"
     assert rd.job_dir("baseline-sparse") == rd.path / "baselines" / "sparse"
 
