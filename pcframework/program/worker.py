@@ -13,12 +13,14 @@ worker cannot make the parent run code.
 
 from __future__ import annotations
 
+import array
 import json
 import math
 import os
 import pickle
 import select
 import signal
+import struct
 import time
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
@@ -334,11 +336,46 @@ def _serve(program: Program, requests: int, replies: int, memory_mb: int, timeou
         else:
             reply = []
             for state in states:
-                signal.setitimer(signal.ITIMER_REAL, timeout_s)
+                signal.setitimer(signal.ITIMER_REAL, timeout_s)  # replaces the last call's
                 reply.append(_call_reply(program, state, memory_mb))
-                signal.setitimer(signal.ITIMER_REAL, 0)
-        out = json.dumps(reply).encode("utf-8")
+            signal.setitimer(signal.ITIMER_REAL, 0)
+        out = _encode_reply(reply)
         _write_all(replies, len(out).to_bytes(4, "little") + out)
+
+
+# A reply is b"F" + count, width (uint32) + count x width float64 when every call of the
+# request returned the same number of values (the common case: no JSON to write or parse),
+# else b"J" + the JSON of the per-call dicts (or of the request's one error dict).
+_FLOATS, _JSON = b"F", b"J"
+
+
+def _encode_reply(reply: Any) -> bytes:
+    if type(reply) is list and reply and all("ok" in item for item in reply):
+        rows = [item["ok"] for item in reply]
+        width = len(rows[0])
+        if all(len(row) == width for row in rows):
+            flat = [v for row in rows for v in row]
+            return _FLOATS + struct.pack(f"<II{len(flat)}d", len(rows), width, *flat)
+    return _JSON + json.dumps(reply).encode("utf-8")
+
+
+def _decode_reply(body: bytes) -> Any:
+    """The parent's reading of a reply: per-call dicts, or the request's error dict."""
+    if body[:1] == _FLOATS and len(body) >= 9:
+        count, width = struct.unpack_from("<II", body, 1)
+        if len(body) != 9 + 8 * count * width:
+            return None
+        flat = array.array("d")
+        flat.frombytes(body[9:])
+        values = flat.tolist()
+        return [{"ok": values[i * width : (i + 1) * width]} for i in range(count)]
+    if body[:1] == _JSON:
+        try:
+            reply = json.loads(body[1:].decode("utf-8"))
+        except (ValueError, UnicodeDecodeError):
+            return None
+        return reply if isinstance(reply, (dict, list)) else None
+    return None
 
 
 class GuardedProgram:
@@ -507,11 +544,7 @@ class GuardedProgram:
                 if size > _MAX_REPLY:
                     self._kill()
                     raise self._fail("the worker sent an oversized reply")
-        try:
-            reply = json.loads(buf[4:].decode("utf-8"))
-        except (ValueError, UnicodeDecodeError):
-            return None
-        return reply if isinstance(reply, (dict, list)) else None
+        return _decode_reply(buf[4:])
 
     def _too_long(self, calls: str) -> str:
         return f"{calls} did not finish within the {self.call_timeout_s:g} s wall-clock limit"
