@@ -334,10 +334,9 @@ def test_bound_memo_counts_and_checks_like_call_key():
     assert bound() == (now["x"] * 2.0,) and b.stats()["hits"] == a.stats()["hits"]
 
 
-def test_a_program_failing_on_a_partial_state_is_answered_from_the_whole_one():
-    """An undeclared read under a partial snapshot: right answer, one warning, memo off."""
+def _partial_toy():
+    """A domain with partial snapshots whose helper reads a field it does not declare."""
     from pcframework.domain import Domain, FeatureLibrary
-    from pcframework.jobs import ProgressOf
 
     @reads("x")
     def lying(state):
@@ -356,10 +355,18 @@ def test_a_program_failing_on_a_partial_state_is_answered_from_the_whole_one():
         def feature_library(self, task):
             return FeatureLibrary([lying])
 
+    return Partial(), lying
+
+
+def test_a_program_failing_on_a_partial_state_is_answered_from_the_whole_one():
+    """An undeclared read under a partial snapshot: right answer, one warning, memo off."""
+    from pcframework.jobs import ProgressOf
+
+    domain, lying = _partial_toy()
     env = _Env(x=1, t=10)
     source = "def progress(state):\n    return (lying(state),)\n"
     compiled = _Compiled(source, lambda state: (lying(state),))
-    of = ProgressOf(Partial(), None, compiled)
+    of = ProgressOf(domain, None, compiled)
     assert of.memo.reads == ("x",)
     progress = of.bind(env)
     with pytest.warns(MemoMismatchWarning, match="a helper reads a field it does not declare"):
@@ -367,3 +374,30 @@ def test_a_program_failing_on_a_partial_state_is_answered_from_the_whole_one():
     env.t = 20
     assert progress() == (21.0,)  # whole states and no memo from now on
     assert not of.stats()["enabled"]
+
+
+def test_a_batched_guarded_call_failing_on_a_partial_state_is_answered_from_the_whole_one():
+    """The same through ``begin()`` and one batch in the job's guarded worker."""
+    from pcframework.jobs import ProgressOf
+    from pcframework.program.memo import PendingCall, complete_calls
+    from pcframework.program.worker import GuardedProgram
+
+    domain, lying = _partial_toy()
+    source = (
+        'VARIABLES = [{"name": "v", "direction": "increasing"}]\n\n'
+        "def progress(state):\n    return (lying(state),)\n"
+    )
+    guarded = GuardedProgram(compile_program(source, {"lying": lying}), name="program c1")
+    try:
+        of = ProgressOf(domain, None, guarded)
+        env = _Env(x=1, t=10)
+        pending = of.bind(env).begin()
+        assert type(pending) is PendingCall
+        with pytest.warns(MemoMismatchWarning, match="a helper reads a field it does not declare"):
+            assert complete_calls([pending]) == [(11.0,)]
+        env.t = 20
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert complete_calls([of.bind(env).begin()]) == [(21.0,)]
+    finally:
+        guarded.close()

@@ -6,25 +6,24 @@ is a round trip to the worker. ``RewardVecEnvWrapper`` turns on
 memo cannot answer leaves a ``PendingCall`` in ``info``, and the wrapper makes the
 calls of all envs in one round trip. These tests check that the results (rewards,
 progress values, keys) are exactly those of unbatched in-process calls, that the
-round trips are one per step (plus one per ended episode), and that the limits,
-the per-call errors and the partial-state fallback work as before.
+round trips are one per step (plus one per ended episode), and that the limits
+and the per-call errors work as before (the partial-state fallback in batch mode is in
+tests/program/test_program_memo.py).
 """
 
 from __future__ import annotations
 
 import time
-import warnings
 from typing import Any
 
 import numpy as np
 import pytest
 from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
-from pcframework.domain import Domain, FeatureLibrary, reads
 from pcframework.errors import ProgramCrashed, ProgramRuntimeError
 from pcframework.jobs import ProgressOf, job_env_factory
 from pcframework.program import compile_program
-from pcframework.program.memo import MemoMismatchWarning, PendingCall, complete_calls
+from pcframework.program.memo import PendingCall
 from pcframework.program.worker import GuardedProgram
 from pcframework.registry import get_task, registry
 from pcframework.reward import build_reward_stage
@@ -189,47 +188,5 @@ def test_a_call_that_hangs_in_a_batch_breaks_the_limit_of_one_call():
         assert took < 2.5
         with pytest.raises(ProgramCrashed):  # failed for good
             guarded({"x": 0.0})
-    finally:
-        guarded.close()
-
-
-def test_a_batched_call_failing_on_a_partial_state_is_answered_from_the_whole_one():
-    @reads("x")
-    def lying(state):
-        """Declares x, also reads t."""
-        return float(state["x"]) + float(state["t"])
-
-    class Partial(Domain):
-        name = "partial-toy"
-
-        def snapshot(self, env, task):
-            return {"x": env.x, "t": env.t}
-
-        def snapshotter(self, env, task, fields):
-            return lambda: {f: self.snapshot(env, task)[f] for f in fields}
-
-        def feature_library(self, task):
-            return FeatureLibrary([lying])
-
-    class Env:
-        x, t = 1, 10
-
-    source = (
-        'VARIABLES = [{"name": "v", "direction": "increasing"}]\n\n'
-        "def progress(state):\n    return (lying(state),)\n"
-    )
-    program = compile_program(source, {"lying": lying})
-    guarded = GuardedProgram(program, name="program c1")
-    try:
-        of = ProgressOf(Partial(), None, guarded)
-        env = Env()
-        pending = of.bind(env).begin()
-        assert type(pending) is PendingCall
-        with pytest.warns(MemoMismatchWarning, match="a helper reads a field it does not declare"):
-            assert complete_calls([pending]) == [(11.0,)]
-        env.t = 20
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")
-            assert complete_calls([of.bind(env).begin()]) == [(21.0,)]
     finally:
         guarded.close()
