@@ -383,7 +383,7 @@ def config_for_resume(
         setattr(dst, name, want)
         if have != want:
             key = f"{section}.{name}" if section else name
-            how = flags.get(name, f"--set {key}=...")
+            how = flags.get(name, f"--config FILE setting {key}")
             notes.append(
                 f"not using {key} = {have!r} from the run directory's config.toml "
                 f"(using {want!r}); pass {how} to choose it"
