@@ -107,3 +107,40 @@ def test_two_rounds_revise_a_program_with_a_stuck_variable(tmp_path, domain):
     assert (again.run_dir / "programs" / "c0.py").read_text() == (
         run / "programs" / "c0.py"
     ).read_text()
+
+
+# Round one: a program the checker refuses (an import), so no candidate is left to train.
+REFUSED = """```python
+import os
+
+VARIABLES = [{"name": "x", "direction": "increasing"}]
+
+def progress(state):
+    return (0.0,)
+```
+"""
+
+
+def test_a_round_whose_candidates_all_fail_their_checks_asks_again_with_the_errors(
+    tmp_path, domain
+):
+    lines: list[str] = []
+    with OpenAIServer([Reply.text(REFUSED), Reply.text(GOOD)]) as server:
+        cfg = config(tmp_path, model="openai/gpt-4o-mini", api_base=server.url)
+        cfg.program.repair_attempts = 0
+        result = pcf.run(domain, cfg, log=lines.append)
+        assert len(server.requests) == 2
+        second = server.requests[1].messages[-1]["content"]
+    # the console says why round one has nothing to train, and that it asks again
+    said = [line for line in lines if line.startswith("round 1: no candidate is left to train")]
+    assert len(said) == 1 and "1 failed their checks" in said[0]
+    assert said[0].endswith("asking for new programs with the reasons")
+    # the second request carries the refused program and the checker's reason
+    assert "import os" in second and "### Program c0" in second
+    assert "import" in said[0].split("(", 1)[1]  # the reason names what the checker refused
+    report = json.loads((result.run_dir / "report.json").read_text())
+    by_id = {c["id"]: c for c in report["candidates"]}
+    assert by_id["c0"]["status"] != "ok" and by_id["r2c0"]["status"] == "ok"
+    assert by_id["c0"]["error"] and by_id["c0"]["error"][:40] in second
+    assert [r["candidates"] for r in report["rounds"]] == [["c0"], ["r2c0"]]
+    assert report["selected"]["id"] == "r2c0"
