@@ -38,7 +38,11 @@ Configurations:
 - ``wrapper+memo:<reply>``: the same program memoized on the state fields it reads
   (``pcframework.program.memo``), with the domain's fingerprint, misses in process.
 - ``wrapper+guarded:<reply>``: as ``pcf run`` calls it: memoized, and every miss in the
-  job's guarded worker process (``pcframework.program.worker.GuardedProgram``).
+  job's guarded worker process (``pcframework.program.worker.GuardedProgram``), each
+  call sent as its env steps and the replies collected after the last env's step.
+- ``wrapper+guarded-batch:<reply>``: the same with nothing sent ahead: the misses of a
+  vectorized step go to the worker in one request after the last env's step, and the
+  job waits for the worker's whole computation (what ``pcf run`` did before).
 
 FetchPush (8 envs, PPO MultiInputPolicy, n_steps 128, batch 256) runs the same way
 (plain vs a sandboxed reference reply, memo off and on) when the MuJoCo plugin works;
@@ -139,6 +143,16 @@ STAND_IN_VARIABLES = [
 ]
 
 
+def _batch_only_guard(program: Any) -> Any:
+    """A guarded worker that takes no call ahead: one request per vectorized step."""
+    from pcframework.program.worker import GuardedProgram
+
+    class BatchOnlyGuard(GuardedProgram):
+        submit = None  # PendingCall.send() then leaves the call for the batched request
+
+    return BatchOnlyGuard(program)
+
+
 def minigrid_suite(reply_names: list[str]) -> Suite:
     """DoorKey-8x8: plain, the stand-in, and each named reference reply in the sandbox."""
     make = None
@@ -184,13 +198,14 @@ def minigrid_suite(reply_names: list[str]) -> Suite:
                 "factory",
             )
             # what pcf run does now: memoized, misses in the job's guarded worker
-            configs[f"wrapper+guarded:{wanted}"] = (
-                lambda domain=domain, task=task, program=program: ProgressOf(
-                    domain, task, GuardedProgram(program), memoize=True
-                ),
-                variables,
-                "factory",
-            )
+            for label, guard in (("guarded", GuardedProgram), ("guarded-batch", _batch_only_guard)):
+                configs[f"wrapper+{label}:{wanted}"] = (
+                    lambda domain=domain, task=task, program=program, guard=guard: ProgressOf(
+                        domain, task, guard(program), memoize=True
+                    ),
+                    variables,
+                    "factory",
+                )
     except Exception as exc:  # the plugin or the sandbox is not installed or broken
         print(
             f"note: minigrid plugin / sandbox unavailable ({type(exc).__name__}: {exc}); "
@@ -586,6 +601,11 @@ def fetch_suite(reply: str) -> Suite | None:
             ),
             f"wrapper+guarded:{reply}": (
                 lambda: ProgressOf(domain, task, GuardedProgram(program), memoize=True),
+                variables,
+                "factory",
+            ),
+            f"wrapper+guarded-batch:{reply}": (
+                lambda: ProgressOf(domain, task, _batch_only_guard(program), memoize=True),
                 variables,
                 "factory",
             ),

@@ -314,7 +314,7 @@ class PendingCall:
             instead, or raises (``None``: the error is raised).
     """
 
-    __slots__ = ("_store", "key", "on_error", "program", "state", "value")
+    __slots__ = ("_store", "key", "on_error", "program", "state", "ticket", "value")
 
     def __init__(
         self,
@@ -328,6 +328,18 @@ class PendingCall:
         self.key: Hashable = None
         self.value: tuple[float, ...] | None = None
         self.on_error: Callable[[Exception], tuple[float, ...]] | None = None
+        self.ticket: int | None = None
+
+    def send(self) -> None:
+        """Start the call now where the program computes apart (the guarded worker).
+
+        A program with ``submit(state)`` (:class:`~pcframework.program.worker.GuardedProgram`)
+        gets the state at once and computes while the caller goes on; the result is
+        read by :func:`complete_calls`. For any other program this does nothing.
+        """
+        submit = getattr(self.program, "submit", None)
+        if submit is not None and self.ticket is None and self.value is None:
+            self.ticket = submit(self.state)
 
     def finish(self, out: tuple[float, ...]) -> tuple[float, ...]:
         """Complete the call with the program's output ``out``; returns the result."""
@@ -360,11 +372,12 @@ def bind_unmemoized(
 def complete_calls(calls: Sequence[PendingCall]) -> list[tuple[float, ...]]:
     """Make the pending calls, in one batch per program where the program takes batches.
 
-    A program with a ``call_many(states)`` method (the job's
-    :class:`~pcframework.program.worker.GuardedProgram`: one round trip to its
-    worker) gets all its calls at once; any other program is called once per
-    call. Calls already complete are skipped. A program error of a call goes to
-    that call's ``on_error`` (which recomputes it on the whole state or raises).
+    A program with ``call_many(states)`` and ``collect(tickets)`` (the job's
+    :class:`~pcframework.program.worker.GuardedProgram`) has the results of calls
+    already sent (:meth:`PendingCall.send`) collected and the others made in one
+    round trip to its worker; any other program is called once per call. Calls
+    already complete are skipped. A program error of a call goes to that call's
+    ``on_error`` (which recomputes it on the whole state or raises).
 
     Args:
         calls: The pending calls.
@@ -380,7 +393,12 @@ def complete_calls(calls: Sequence[PendingCall]) -> list[tuple[float, ...]]:
         many = getattr(program, "call_many", None)
         outs: list[Any]
         if many is not None:
-            outs = many([c.state for c in batch])
+            sent = [c for c in batch if c.ticket is not None]
+            unsent = [c for c in batch if c.ticket is None]
+            batch = sent + unsent
+            outs = program.collect([c.ticket for c in sent]) if sent else []
+            if unsent:
+                outs += many([c.state for c in unsent])
         else:
             outs = []
             for c in batch:

@@ -7,13 +7,17 @@ parent raises :class:`~pcframework.errors.ProgramCrashed` for that program;
 the caller goes on with its other candidates. Program errors raised in the
 worker come back as the same class with the same message and line.
 
-Results travel as JSON over a pipe, never as pickles, so even a corrupted
-worker cannot make the parent run code.
+Results travel as JSON or packed float64 over a pipe, never as pickles, so even
+a corrupted worker cannot make the parent run code. A job's
+:class:`GuardedProgram` takes calls ahead (:meth:`GuardedProgram.submit`) and
+hands their results back later (:meth:`GuardedProgram.collect`), so the worker
+computes while the job steps its other envs.
 """
 
 from __future__ import annotations
 
 import array
+import collections
 import json
 import math
 import os
@@ -417,8 +421,13 @@ class GuardedProgram:
         self.call_timeout_s = float(call_timeout_s)
         self.memory_mb = int(memory_mb)
         self.calls = 0
-        self.requests = 0  # round trips to the worker (a batch of calls is one)
+        self.requests = 0  # requests sent to the worker (a batch of calls is one)
+        self.waits = 0  # collections that waited for the worker (a batch's is one)
         self._failed: errors.PcfError | None = None
+        self._in_flight: collections.deque[int] = collections.deque()  # first call of each
+        self._counts: dict[int, int] = {}  # calls per request, by its first call
+        self._answered: dict[int, Any] = {}  # decoded replies not yet collected
+        self._reply_buf = bytearray()
         req_read, self._requests = os.pipe()
         self._replies, rep_write = os.pipe()
         pid = os.fork()
@@ -437,6 +446,7 @@ class GuardedProgram:
                 os._exit(code)
         os.close(req_read)
         os.close(rep_write)
+        os.set_blocking(self._requests, False)  # a full pipe must not stop us reading replies
         self._pid: int | None = pid
 
     def __getattr__(self, name: str) -> Any:
@@ -480,26 +490,88 @@ class GuardedProgram:
             ProgramCrashed: A call broke the wall-clock or memory limit, or the
                 worker died; the guard stays failed.
         """
+        first = self._send(states)
+        self.waits += 1
+        return self._results(first)
+
+    def submit(self, state: Mapping[str, Any]) -> int:
+        """Send one call to the worker and return at once, without its result.
+
+        The worker computes while the caller goes on (a vectorized env steps its
+        next env); :meth:`collect` reads the result. Calls are answered in the order
+        they were sent, each under the limit of one call.
+
+        Args:
+            state: The state to call the program on.
+
+        Returns:
+            The call's number, for :meth:`collect`.
+
+        Raises:
+            ProgramCrashed: The guard has failed, or the worker died.
+        """
+        return self._send([state])
+
+    def collect(self, tickets: Sequence[int]) -> list[tuple[float, ...] | errors.PcfError]:
+        """The results of calls sent with :meth:`submit`, in the order of ``tickets``.
+
+        Returns:
+            As :meth:`call_many`, per ticket.
+
+        Raises:
+            ProgramCrashed: As :meth:`call_many`.
+        """
+        if any(ticket not in self._answered for ticket in tickets):
+            self.waits += 1
+        return [self._results(ticket)[0] for ticket in tickets]
+
+    # -- the request stream: requests go out in order and replies come back in order --
+    def _send(self, states: Sequence[Mapping[str, Any]]) -> int:
+        """Send one request of ``states``; return its first call's number."""
         if self._failed is not None:
             raise self._failed
         first = self.calls + 1
         self.calls += len(states)
-        self.requests += 1
         try:
             data = pickle.dumps(list(states), protocol=5)
         except Exception as exc:  # noqa: BLE001 - any unpicklable object in the state
-            return [errors.DomainError(f"a state must hold plain data only: {exc}")] * len(states)
-        calls = f"call {first}" if len(states) == 1 else f"one of calls {first}-{self.calls}"
-        try:
-            _write_all(self._requests, len(data).to_bytes(4, "little") + data)
-            reply = self._reply(len(states), calls)
-        except OSError:
-            reply = None
-        if reply is None:
-            raise self._fail(self._died(calls))
+            message = f"a state must hold plain data only: {exc}"
+            self._answered[first] = {"error": "DomainError", "message": message}
+            self._counts[first] = len(states)
+            return first
+        self.requests += 1
+        self._counts[first] = len(states)
+        self._in_flight.append(first)
+        frame = memoryview(len(data).to_bytes(4, "little") + data)
+        deadline = None
+        while frame:
+            try:
+                frame = frame[os.write(self._requests, frame) :]
+                continue
+            except BlockingIOError:
+                pass
+            except OSError:  # the worker is gone
+                raise self._fail(self._died(self._calls_text(first))) from None
+            # the worker's input pipe is full: it may wait for us to read its replies
+            if deadline is None:
+                deadline = time.monotonic() + self._allowance(first)
+            self._wait_for_worker(deadline, first, writing=True)
+        return first
+
+    def _results(self, first: int) -> list[tuple[float, ...] | errors.PcfError]:
+        """Wait for the reply of the request that starts at call ``first`` and parse it."""
+        if self._failed is not None:
+            raise self._failed
+        if first not in self._answered:
+            deadline = time.monotonic() + self._allowance(first)
+            while first not in self._answered:
+                self._wait_for_worker(deadline, first, writing=False)
+        reply = self._answered.pop(first)
+        count = self._counts.pop(first)
+        calls = self._calls_text(first, count)
         if isinstance(reply, dict):  # the request as a whole was refused
-            return [self._error(reply, calls)] * len(states)
-        if len(reply) != len(states):
+            return [self._error(reply, calls)] * count
+        if not isinstance(reply, list) or len(reply) != count:
             raise self._fail("the worker sent a malformed reply")
         out: list[tuple[float, ...] | errors.PcfError] = []
         for i, item in enumerate(reply):
@@ -510,6 +582,50 @@ class GuardedProgram:
             else:
                 out.append(self._error(item, f"call {first + i}"))
         return out
+
+    def _allowance(self, first: int) -> float:
+        """The watchdog's time for the calls in flight up to the request at ``first``."""
+        calls = 0
+        for start in self._in_flight:
+            calls += self._counts[start]
+            if start == first:
+                break
+        return self.call_timeout_s * max(calls, 1) + 1.0
+
+    def _wait_for_worker(self, deadline: float, first: int, *, writing: bool) -> None:
+        """Read what replies the worker has sent (waiting until ``deadline``)."""
+        first = self._in_flight[0] if self._in_flight else first  # the one the worker is on
+        left = deadline - time.monotonic()
+        if left <= 0:
+            self._kill()
+            raise self._fail(self._too_long(self._calls_text(first)))
+        wlist = [self._requests] if writing else []
+        ready, _, _ = select.select([self._replies], wlist, [], left)
+        if not ready:
+            return
+        chunk = os.read(self._replies, 1 << 16)  # several short replies at once
+        if not chunk:
+            raise self._fail(self._died(self._calls_text(first)))
+        buf = self._reply_buf
+        buf += chunk
+        while len(buf) >= 4:
+            size = int.from_bytes(buf[:4], "little")
+            if size > _MAX_REPLY:
+                self._kill()
+                raise self._fail("the worker sent an oversized reply")
+            if len(buf) < size + 4:
+                break
+            if not self._in_flight:
+                raise self._fail("the worker sent a malformed reply")
+            reply = _decode_reply(bytes(buf[4 : size + 4]))
+            del buf[: size + 4]
+            if reply is None:
+                raise self._fail("the worker sent a malformed reply")
+            self._answered[self._in_flight.popleft()] = reply
+
+    def _calls_text(self, first: int, count: int | None = None) -> str:
+        count = self._counts.get(first, 1) if count is None else count
+        return f"call {first}" if count == 1 else f"one of calls {first}-{first + count - 1}"
 
     def _error(self, reply: dict[str, Any], calls: str) -> errors.PcfError:
         """The error a reply reports; a broken limit fails the guard for good."""
@@ -522,29 +638,6 @@ class GuardedProgram:
         if issubclass(cls, ProgramError):
             return cls(message, line)
         return cls(message)
-
-    def _reply(self, count: int, calls: str) -> Any:
-        deadline = time.monotonic() + self.call_timeout_s * count + 1.0
-        buf = b""
-        size = None
-        while size is None or len(buf) < size + 4:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                self._kill()
-                raise self._fail(self._too_long(calls))
-            ready, _, _ = select.select([self._replies], [], [], left)
-            if not ready:
-                continue
-            chunk = os.read(self._replies, 1 << 16)  # the header and a short body at once
-            if not chunk:
-                return None
-            buf += chunk
-            if size is None and len(buf) >= 4:
-                size = int.from_bytes(buf[:4], "little")
-                if size > _MAX_REPLY:
-                    self._kill()
-                    raise self._fail("the worker sent an oversized reply")
-        return _decode_reply(buf[4:])
 
     def _too_long(self, calls: str) -> str:
         return f"{calls} did not finish within the {self.call_timeout_s:g} s wall-clock limit"

@@ -7,7 +7,8 @@ values in ``info["pcf_progress"]`` as :class:`ProgressValues`. With
 :class:`~pcframework.reward.wrappers.RewardVecEnvWrapper` for the envs of a
 ``DummyVecEnv``), a state the memo cannot answer leaves a
 :class:`~pcframework.program.memo.PendingCall` there instead, and
-:func:`complete_pending` makes the calls of all envs in one batch.
+:func:`complete_pending` collects the calls of all envs at once (a guarded
+worker has computed them while the envs stepped).
 """
 
 from __future__ import annotations
@@ -100,10 +101,12 @@ class ProgressInfoWrapper(gym.Wrapper):
         ``DummyVecEnv`` when the progress function's bound form has ``begin()``
         (:class:`pcframework.jobs.ProgressOf` does): a step whose result the memo
         does not hold then leaves a :class:`~pcframework.program.memo.PendingCall`
-        in ``info``, which the vectorized wrapper completes for all envs at once
-        (one round trip to the job's guarded worker per step). The env's state
-        stays as it was until then, since a call still pending is completed before
-        the env resets.
+        in ``info``, already sent to the job's guarded worker
+        (:meth:`~pcframework.program.memo.PendingCall.send`), so the worker computes
+        while the next env steps; the vectorized wrapper collects the results of
+        all envs at once, after the last env's step. A call still pending is
+        completed before its env resets, so an error's fallback (the whole state
+        instead of a partial snapshot) still sees the state the call was made for.
         """
         return self._batch
 
@@ -144,6 +147,7 @@ class ProgressInfoWrapper(gym.Wrapper):
             return self._values_of(bound())
         out = self._begin()
         if type(out) is PendingCall:
+            out.send()  # the guarded worker computes while the other envs step
             self._pending = out
             return out
         return self._values_of(out)

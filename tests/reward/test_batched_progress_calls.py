@@ -3,10 +3,12 @@
 With the job's :class:`~pcframework.program.worker.GuardedProgram`, every memo miss
 is a round trip to the worker. ``RewardVecEnvWrapper`` turns on
 ``ProgressInfoWrapper.batch_calls`` for the envs of a ``DummyVecEnv``: a step the
-memo cannot answer leaves a ``PendingCall`` in ``info``, and the wrapper makes the
-calls of all envs in one round trip. These tests check that the results (rewards,
-progress values, keys) are exactly those of unbatched in-process calls, that the
-round trips are one per step (plus one per ended episode), and that the limits
+memo cannot answer leaves a ``PendingCall`` in ``info`` whose call is already on its
+way to the worker (the worker computes while the next env steps), and the wrapper
+collects the replies of all envs at once. These tests check that the results
+(rewards, progress values, keys) are exactly those of unbatched in-process calls,
+that the job waits for the worker once per step (plus once per ended episode), and
+that the limits
 and the per-call errors work as before (the partial-state fallback in batch mode is in
 tests/program/test_program_memo.py).
 """
@@ -102,15 +104,17 @@ def test_batched_guarded_calls_give_exactly_the_unbatched_in_process_results(mem
     try:
         venv = _venv(guarded, memoize=memoize, batched=True)
         batched, ended = _rollout(venv, steps)
-        trips = guarded.requests
+        waits = guarded.waits
     finally:
         guarded.close()
     assert batched == plain
     assert ended > 0  # episodes ended (and autoreset) within the rollout
-    # one round trip for the first reset, at most one per step, and one per ended episode
-    # (a call still pending when its env resets is made then)
-    assert trips <= 1 + steps + ended
-    assert guarded.calls > trips  # the calls of several envs went in one trip
+    # each call is sent as its env steps; the job waits for the replies once for the
+    # first reset, at most once per step, and once per ended episode (a call still
+    # pending when its env resets is collected then)
+    assert waits <= 1 + steps + ended
+    assert guarded.calls > waits  # the calls of several envs were in flight together
+    assert guarded.requests == guarded.calls  # one request per call, none batched after
     if not memoize:
         assert guarded.calls == N_ENVS * (steps + 1) + ended
 
@@ -188,5 +192,52 @@ def test_a_call_that_hangs_in_a_batch_breaks_the_limit_of_one_call():
         assert took < 2.5
         with pytest.raises(ProgramCrashed):  # failed for good
             guarded({"x": 0.0})
+    finally:
+        guarded.close()
+
+
+def test_calls_sent_ahead_are_collected_in_any_order_with_their_own_errors():
+    guarded = GuardedProgram(_sleeping_program(), name="program c2")
+    try:
+        tickets = [guarded.submit({"x": float(x)}) for x in (0, 1, 3, 4)]
+        assert tickets == [1, 2, 3, 4] and guarded.waits == 0
+        later = guarded.collect(tickets[2:])
+        first = guarded.collect(tickets[:2])
+        assert later == [(3.0,), (4.0,)] and first[0] == (0.0,)
+        assert isinstance(first[1], ProgramRuntimeError) and "ZeroDivisionError" in str(first[1])
+        # a state that cannot travel is that call's DomainError, and nothing is sent
+        bad = guarded.submit({"x": lambda: 0})
+        (error,) = guarded.collect([bad])
+        assert type(error).__name__ == "DomainError" and "plain data" in str(error)
+        assert guarded.requests == 4 and guarded({"x": 5.0}) == (5.0,)
+    finally:
+        guarded.close()
+
+
+def test_many_calls_in_flight_do_not_deadlock_on_full_pipes():
+    # 5000 replies do not fit the worker's reply pipe and 200 large states do not fit
+    # its request pipe: sending must keep reading replies while it waits to write
+    guarded = GuardedProgram(_sleeping_program(), name="program c2")
+    try:
+        tickets = [guarded.submit({"x": float(i % 7 + 3)}) for i in range(5000)]
+        big = [guarded.submit({"x": 3.0, "pad": np.zeros(50_000)}) for _ in range(200)]
+        out = guarded.collect(tickets + big)
+        assert out == [(float(i % 7 + 3),) for i in range(5000)] + [(3.0,)] * 200
+    finally:
+        guarded.close()
+
+
+def test_a_call_sent_ahead_that_hangs_is_named_and_fails_the_guard():
+    guarded = GuardedProgram(_sleeping_program(), name="program c2", call_timeout_s=0.5)
+    try:
+        t0 = time.monotonic()
+        tickets = [guarded.submit({"x": x}) for x in (0.0, 3.0, 2.0, 4.0)]
+        with pytest.raises(ProgramCrashed) as err:
+            guarded.collect(tickets)
+        message = str(err.value)
+        assert message == "program c2: call 3 did not finish within the 0.5 s wall-clock limit"
+        assert time.monotonic() - t0 < 2.5  # the worker's own alarm, not the backstop
+        with pytest.raises(ProgramCrashed):  # failed for good, sent or not
+            guarded.submit({"x": 0.0})
     finally:
         guarded.close()
