@@ -386,14 +386,16 @@ class GuardedProgram:
     """A program whose every call runs in one persistent, limited worker process.
 
     The worker is forked once, when the guard is made (before the job builds its
-    envs and its learner), keeps the compiled program, and answers one call at a
-    time: the parent sends the state (its own snapshot, pickled; the worker
+    envs and its learner), keeps the compiled program, and answers requests in the
+    order they come: the parent sends states (its own snapshots, pickled; the worker
     unpickles only containers, numpy arrays and scalars) and reads the validated
-    result back as JSON, never as a pickle. The worker runs under an address-space
-    limit (``RLIMIT_AS``, ``memory_mb`` above what it inherits), may not write files
-    or start processes, and each call has a wall-clock limit that the parent's
-    watchdog enforces with ``SIGKILL``: no program code, C-level work included, can
-    hang or exhaust the training process. After a limit is broken the guard stays
+    results back as packed floats or JSON, never as a pickle. A request is one call
+    sent ahead (:meth:`submit`, read later with :meth:`collect`) or a batch
+    (:meth:`call_many`). The worker runs under an address-space limit
+    (``RLIMIT_AS``, ``memory_mb`` above what it inherits), may not write files or
+    start processes, and each call has a wall-clock limit (an alarm in the worker,
+    and the parent's watchdog with ``SIGKILL`` behind it): no program code, C-level
+    work included, can hang or exhaust the training process. After a limit is broken the guard stays
     failed and every later call raises the same error.
 
     Every attribute other than the call comes from the wrapped program
