@@ -36,6 +36,7 @@ __all__ = [
     "ProgressNormalizer",
     "SimHashBinning",
     "StagedBinning",
+    "bin_counts",
     "directions_and_targets",
     "flatten_observations",
     "stage_ranks",
@@ -57,6 +58,40 @@ def stage_ranks(variables: Sequence[Any]) -> list[int]:
     distinct = sorted({s for s in stages if s is not None})
     lookup = {s: r for r, s in enumerate(distinct)}
     return [lookup.get(s, 0) for s in stages]
+
+
+def bin_counts(
+    who: str,
+    ranks: Sequence[int],
+    bins: int,
+    stage_factor: float,
+    bins_per_variable: Sequence[int] | None = None,
+) -> np.ndarray:
+    """Bins per variable: ``round(bins * stage_factor**rank)``, or the explicit counts.
+
+    Args:
+        who: The binning's name, for the message.
+        ranks: The stage rank of each variable (:func:`stage_ranks`).
+        bins: Bins of a first-stage variable.
+        stage_factor: Bins multiply by this per later stage.
+        bins_per_variable: Explicit counts, one per variable (override the two above).
+
+    Returns:
+        ``int64`` bin counts, one per variable.
+
+    Raises:
+        RewardError: ``bins_per_variable`` has the wrong length or a count below 1.
+    """
+    if bins_per_variable is not None:
+        counts = list(bins_per_variable)
+        if len(counts) != len(ranks) or min(counts) < 1:
+            raise RewardError(
+                f"binning {who!r}: bins_per_variable needs {len(ranks)} positive "
+                f"integers, one per variable, got {counts}"
+            )
+    else:
+        counts = [max(1, round(bins * stage_factor**r)) for r in ranks]
+    return np.asarray(counts, dtype=np.int64)
 
 
 class Binning(Strategy[P], contract.Binning[P]):
@@ -140,16 +175,7 @@ class _NormalizedBinning(Binning[_PB], Generic[_PB]):
         self.normalizer = ProgressNormalizer(directions, n_envs, targets)
         self.normalizer.training = self.training
         self.ranks = stage_ranks(variables)
-        if p.bins_per_variable is not None:
-            bins = list(p.bins_per_variable)
-            if len(bins) != len(variables) or min(bins) < 1:
-                raise RewardError(
-                    f"binning {self.name!r}: bins_per_variable needs {len(variables)} positive "
-                    f"integers, one per variable, got {bins}"
-                )
-        else:
-            bins = [max(1, round(p.bins * p.stage_factor**r)) for r in self.ranks]
-        self.bins = np.asarray(bins, dtype=np.int64)
+        self.bins = bin_counts(self.name, self.ranks, p.bins, p.stage_factor, p.bins_per_variable)
         self._bins_f = self.bins.astype(np.float64)
         self._bins_max = self.bins - 1
 
