@@ -29,6 +29,7 @@ from pcframework.reward.bonus import (
     ProgressDeltaBonus,
 )
 from pcframework.reward.counts import CountTable, EpisodicCountTable
+from pcframework.reward.refining import RefiningBinning
 from pcframework.reward.strategy import Strategy, StrategyParams
 
 if TYPE_CHECKING:
@@ -56,6 +57,7 @@ __all__ = [
     "ProgressInfoWrapper",
     "ProgressNormalizer",
     "ProgressRewardWrapper",
+    "RefiningBinning",
     "RewardVecEnvWrapper",
     "SimHashBinning",
     "StagedBinning",

@@ -43,7 +43,7 @@ def build(binning, bonus, variables=VARS, **kw):
 def test_builtins_are_declared_as_entry_points():
     data = tomllib.loads((ROOT / "pyproject.toml").read_text())
     eps = data["project"]["entry-points"]
-    assert set(eps[BINNING_GROUP]) == {"progress", "joint", "staged", "simhash"}
+    assert set(eps[BINNING_GROUP]) == {"progress", "joint", "staged", "refining", "simhash"}
     assert set(eps[BONUS_GROUP]) == {
         "inverse-sqrt",
         "none",
