@@ -30,11 +30,14 @@ The layout, in the order the ids are given out:
    the last everything from ``cut_{branch-1}`` on). The split takes effect after
    the step that triggered it: that step's key is still the parent's.
 
-A cell does not split when its visits span less than :data:`MIN_SPREAD` on every
-variable it may split (one point: finer cells could not tell them apart), when it is
-``max_depth`` splits below its initial cell, or when ``branch`` more cells would pass
-``max_cells``. The key space is ``0 .. max_cells - 1``; a split cell's key is retired
-(its count stays in the bonus's table but no value maps to it any more).
+A cell does not split when its visits span less than ``min_spread`` (normalized
+units, default ``1e-3``: the resolution of the paper's 1000 bins) on every variable it
+may split: those visits are one point at this resolution, such as the many states
+clipped to ``u = 0``, or simulator jitter of ``1e-9``, and finer cells would only hand
+out new keys for noise. Nor does it split when it is ``max_depth`` splits below its
+initial cell, or when ``branch`` more cells would pass ``max_cells``. The key space is
+``0 .. max_cells - 1``; a split cell's key is retired (its count stays in the bonus's
+table but no value maps to it any more).
 
 Everything is deterministic given the stream of progress values (no randomness),
 frozen when ``training`` is false, and saved by :meth:`RefiningBinning.state_dict`
@@ -56,13 +59,10 @@ from pcframework.reward.binning import Binning, bin_counts, stage_ranks
 from pcframework.reward.normalize import ProgressNormalizer, directions_and_targets
 from pcframework.reward.strategy import StrategyParams, variable_attr
 
-__all__ = ["MAX_CELLS", "MIN_SPREAD", "RefiningBinning"]
+__all__ = ["MAX_CELLS", "RefiningBinning"]
 
 #: Largest allowed ``max_cells`` (memory: see :class:`RefiningBinning`).
 MAX_CELLS = 1 << 18
-
-#: A cell whose visits span less than this on every variable does not split.
-MIN_SPREAD = 1e-9
 
 
 class _RefiningParams(StrategyParams):
@@ -91,6 +91,12 @@ class _RefiningParams(StrategyParams):
     )
     max_depth: int = Field(
         default=16, ge=0, le=64, description="splits at most below an initial cell"
+    )
+    min_spread: float = Field(
+        default=1e-3,
+        gt=0.0,
+        le=1.0,
+        description="visits closer than this (normalized) on a variable are one point there",
     )
 
 
@@ -306,23 +312,26 @@ class RefiningBinning(Binning[_RefiningParams]):
         np.add.at(self._count, cell, 1)
         np.minimum.at(self._lo, cell, u)
         np.maximum.at(self._hi, cell, u)
-        if self.n_cells + self.params.branch > self.params.max_cells:
-            return  # at the cap: no cell splits any more
-        full = cell[self._count[cell] > self.params.split_after]
-        if full.size:
-            for c in np.unique(full).tolist():  # ascending ids: deterministic
-                self._split(c)
-
-    def _split(self, c: int) -> bool:
-        """Split leaf ``c`` if the rule allows it (see the module docstring)."""
         p = self.params
-        b = p.branch
-        if self._depth[c] >= p.max_depth or self.n_cells + b > p.max_cells:
-            return False
-        spread = np.where(self._span[self._root[c]], self._hi[c] - self._lo[c], -np.inf)
-        a = int(np.argmax(spread))
-        if not spread[a] >= MIN_SPREAD:
-            return False
+        if self.n_cells + p.branch > p.max_cells:
+            return  # at the cap: no cell splits any more
+        full = cell[self._count[cell] > p.split_after]
+        if full.size == 0:
+            return
+        full = np.unique(full)  # ascending ids: splits give ids out in a fixed order
+        spread = np.where(self._span[self._root[full]], self._hi[full] - self._lo[full], -np.inf)
+        axis = np.argmax(spread, axis=1)  # the widest visited range; ties: the first
+        ok = (self._depth[full] < p.max_depth) & (
+            spread[np.arange(full.size), axis] >= p.min_spread
+        )
+        for c, a in zip(full[ok].tolist(), axis[ok].tolist(), strict=True):
+            if self.n_cells + p.branch > p.max_cells:
+                break
+            self._split(c, a)
+
+    def _split(self, c: int, a: int) -> None:
+        """Split leaf ``c`` along variable ``a`` at even cuts of its visited range there."""
+        b = self.params.branch
         lo, hi = float(self._lo[c, a]), float(self._hi[c, a])
         first = self.n_cells
         self._reserve(first + b)
@@ -334,7 +343,6 @@ class RefiningBinning(Binning[_RefiningParams]):
         self._root[new] = self._root[c]
         self.n_cells = first + b
         self._deepest = max(self._deepest, int(self._depth[c]) + 1)
-        return True
 
     def tree_stats(self) -> dict[str, float]:
         """``cells`` given out, ``leaves`` (keys that values can map to), ``depth`` (deepest)."""

@@ -176,6 +176,12 @@ def test_splitting_is_deterministic_and_bounded():
 def test_one_point_does_not_split_and_depth_and_cap_stop_splits():
     point = refining(bins=1, by_stage=False, split_after=1)
     assert feed(point, [[0.5]] * 5) == [0] * 5 and point.n_cells == 1
+    # visits 0.0005 apart are one point at the default resolution min_spread = 0.001 ...
+    feed(point, [[0.5005]] * 3)
+    assert point.n_cells == 1
+    # ... and two at a finer one (the split is at 0.5 + 0.0005 / 2)
+    fine = refining(bins=1, by_stage=False, split_after=1, min_spread=1e-4)
+    assert feed(fine, [[0.5], [0.5005], [0.5], [0.5005]]) == [0, 0, 1, 2]
     # a spread appears: it splits
     feed(point, [[0.25]])
     assert point.n_cells == 3
@@ -283,6 +289,7 @@ def test_params_are_validated_in_one_line():
         ({"split_after": 0}, "split_after"),
         ({"max_cells": 1 << 30}, "max_cells"),
         ({"max_depth": -1}, "max_depth"),
+        ({"min_spread": 0.0}, "min_spread"),
         ({"splits": 3}, "unknown parameter"),
     ]:
         with pytest.raises(RewardError, match=name) as info:
