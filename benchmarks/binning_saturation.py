@@ -13,7 +13,7 @@ Printed per window of env steps (default 5k), per binning: distinct keys visited
 far, the key space and the fraction visited (where it is finite), the keys first visited
 in this window, and the mean bonus per step over the window for each scope. For
 ``refining`` also the cells given out and the leaves (the keys values can map to now).
-At the end: the CPU cost of each binning's ``keys`` per step.
+At the end: the CPU time of each binning's ``keys`` per step (one env).
 
 This is a saturation measurement under a random policy, not a learning result: it says
 whether a count bonus can still tell new from old after N steps, not whether a policy
@@ -95,9 +95,9 @@ def step(arms: list[Arm], progress: np.ndarray, done: bool) -> None:
     """A state was reached: key it and pay each bonus."""
     dones = np.array([done])
     for arm in arms:
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         keys = arm.binning.keys(progress, None)
-        arm.keys_seconds += time.perf_counter() - t0
+        arm.keys_seconds += time.process_time() - t0
         for scope, bonus in arm.bonuses.items():
             arm.window_bonus[scope] += float(bonus.compute(keys, progress, dones)[0])
 
@@ -194,7 +194,7 @@ def run(steps: int, window: int, seed: int, coef: float, reply: str) -> list[lis
     print(markdown(rows))
     print()
     for arm in arms:
-        print(f"{arm.label}: keys() {1e6 * arm.keys_seconds / steps:.1f} us per step")
+        print(f"{arm.label}: keys() {1e6 * arm.keys_seconds / steps:.1f} us CPU per step")
     return rows
 
 
