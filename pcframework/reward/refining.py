@@ -104,7 +104,7 @@ class RefiningBinning(Binning[_RefiningParams]):
     """Adaptive cells: staged keys whose cells split into finer ones as their visits grow.
 
     See the module docstring for the rule. Memory: the tree holds at most
-    ``max_cells`` cells of ``(4 + branch - 1 + 2 k) * 8`` bytes each (``k``
+    ``max_cells`` cells of ``(5 + branch - 1 + 2 k) * 8`` bytes each (``k``
     variables), grown by doubling; the bonus's count tables are sized to
     ``max_cells`` keys.
 
