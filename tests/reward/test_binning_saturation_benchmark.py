@@ -25,7 +25,7 @@ def bench():
 def test_one_stream_through_every_binning_is_reproducible(bench, capsys):
     rows = bench.run(steps=120, window=60, seed=0, coef=0.1, reply="01-staged-push-point")
     out = capsys.readouterr().out
-    assert "| " + " | ".join(bench.HEADER) + " |" in out and "us per step" in out
+    assert "| " + " | ".join(bench.HEADER) + " |" in out and "us CPU per step" in out
     assert [r[1] for r in rows] == list(bench.BINNINGS) * 2  # two windows, every binning
     by_label = {r[1]: r for r in rows[len(bench.BINNINGS) :]}
     assert by_label["progress"][3] == "29" and by_label["staged"][3] == "31"  # 10 bins, x2
