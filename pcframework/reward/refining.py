@@ -48,6 +48,7 @@ its public path (``keys``), as for any third-party binning.
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
@@ -197,10 +198,13 @@ class RefiningBinning(Binning[_RefiningParams]):
 
     def _reset_tree(self) -> None:
         """Only the initial cells, none visited."""
+        n = self.n_initial
+        # the structure as Python lists (a step descends it a few rows at a time, where
+        # list indexing is cheaper than numpy's); the statistics as arrays (grown)
+        self._child: list[int] = [-1] * n  # first child, -1 for a leaf
+        self._axis: list[int] = [-1] * n  # split variable
+        self._cuts: list[list[float]] = [[] for _ in range(n)]  # ascending split points
         self._capacity = 0
-        self._child = np.zeros(0, dtype=np.int64)
-        self._axis = np.zeros(0, dtype=np.int64)
-        self._cuts = np.zeros((0, self.params.branch - 1))
         self._depth = np.zeros(0, dtype=np.int64)
         self._root = np.zeros(0, dtype=np.int64)
         self._count = np.zeros(0, dtype=np.int64)
@@ -223,9 +227,6 @@ class RefiningBinning(Binning[_RefiningParams]):
             out[:old] = arr[:old]
             return out
 
-        self._child = grown(self._child, -1)
-        self._axis = grown(self._axis, -1)
-        self._cuts = grown(self._cuts, 0.0)
         self._depth = grown(self._depth, 0)
         self._root = grown(self._root, 0)
         self._count = grown(self._count, 0)
@@ -275,17 +276,23 @@ class RefiningBinning(Binning[_RefiningParams]):
         root = self._roots(u)
         within = self.discretize(u) @ self._radix
         cell = self._offsets[root] + within[np.arange(u.shape[0]), root]
+        if not self._deepest:
+            return cell
         child, axis, cuts = self._child, self._axis, self._cuts
-        for _ in range(self._deepest):
-            below = child[cell]
-            inner = np.flatnonzero(below >= 0)
-            if inner.size == 0:
-                break
-            at = cell[inner]
-            x = u[inner, axis[at]]
-            slot = (x[:, None] >= cuts[at]).sum(axis=1)
-            cell[inner] = below[inner] + slot
-        return cell
+        out = cell.tolist()
+        rows = None
+        for i, c in enumerate(out):
+            below = child[c]
+            if below < 0:
+                continue
+            if rows is None:
+                rows = u.tolist()
+            row = rows[i]
+            while below >= 0:  # child j holds cut_j <= u < cut_{j+1}: j cuts are <= u
+                c = below + bisect_right(cuts[c], row[axis[c]])
+                below = child[c]
+            out[i] = c
+        return np.array(out, dtype=np.int64)
 
     def start(
         self, env_ids: np.ndarray, progress: np.ndarray | None, observations: Any
@@ -335,9 +342,12 @@ class RefiningBinning(Binning[_RefiningParams]):
         lo, hi = float(self._lo[c, a]), float(self._hi[c, a])
         first = self.n_cells
         self._reserve(first + b)
-        self._cuts[c] = lo + (hi - lo) * (np.arange(1, b) / b)
+        self._cuts[c] = (lo + (hi - lo) * (np.arange(1, b) / b)).tolist()
         self._axis[c] = a
         self._child[c] = first
+        self._child += [-1] * b
+        self._axis += [-1] * b
+        self._cuts += [[] for _ in range(b)]
         new = slice(first, first + b)
         self._depth[new] = self._depth[c] + 1
         self._root[new] = self._root[c]
@@ -349,7 +359,7 @@ class RefiningBinning(Binning[_RefiningParams]):
         n = self.n_cells
         return {
             "cells": float(n),
-            "leaves": float(np.count_nonzero(self._child[:n] < 0)),
+            "leaves": float(sum(1 for c in self._child if c < 0)),
             "depth": float(self._deepest),
         }
 
@@ -358,14 +368,18 @@ class RefiningBinning(Binning[_RefiningParams]):
     def state_dict(self) -> dict[str, Any]:
         """Normalization statistics and the cells (structure, visit counts, visited ranges)."""
         n = self.n_cells
+        cuts = np.zeros((n, self.params.branch - 1))  # a leaf's row stays 0
+        for c, below in enumerate(self._child):
+            if below >= 0:
+                cuts[c] = self._cuts[c]
         return {
             "normalizer": self.normalizer.state_dict(),
             "tree": {
                 "n_initial": self.n_initial,
                 "n_cells": n,
-                "child": self._child[:n].copy(),
-                "axis": self._axis[:n].copy(),
-                "cuts": self._cuts[:n].copy(),
+                "child": np.array(self._child, dtype=np.int64),
+                "axis": np.array(self._axis, dtype=np.int64),
+                "cuts": cuts,
                 "count": self._count[:n].copy(),
                 "lo": self._lo[:n].copy(),
                 "hi": self._hi[:n].copy(),
@@ -400,16 +414,18 @@ class RefiningBinning(Binning[_RefiningParams]):
             raise RewardError("saved 'refining' cells split a variable outside their stage")
         self.normalizer.load_state_dict(state["normalizer"])
         n = int(arrays["child"].size)
-        self._child = arrays["child"]
-        self._axis = arrays["axis"]
-        self._cuts = arrays["cuts"]
+        self._child = arrays["child"].tolist()
+        self._axis = arrays["axis"].tolist()
+        self._cuts = [
+            row if below >= 0 else []
+            for row, below in zip(arrays["cuts"].tolist(), self._child, strict=True)
+        ]
         self._depth = depth
         self._root = root
         self._count = arrays["count"]
         self._lo = arrays["lo"]
         self._hi = arrays["hi"]
         self._capacity = n
-        self._reserve(n)
         self.n_cells = n
         self._deepest = int(depth.max()) if n else 0
 
