@@ -104,10 +104,11 @@ class _RefiningParams(StrategyParams):
 class RefiningBinning(Binning[_RefiningParams]):
     """Adaptive cells: staged keys whose cells split into finer ones as their visits grow.
 
-    See the module docstring for the rule. Memory: the tree holds at most
-    ``max_cells`` cells of ``(5 + branch - 1 + 2 k) * 8`` bytes each (``k``
-    variables), grown by doubling; the bonus's count tables are sized to
-    ``max_cells`` keys.
+    See the module docstring for the rule. Memory: at most ``max_cells`` cells,
+    each ``3 + 2 k`` numbers of statistics (``k`` variables; arrays grown by
+    doubling) and its links and cuts as Python lists: about 200 bytes a cell for
+    two variables (13 MB at the default cap, measured with ``tracemalloc``). The
+    bonus's count tables are sized to ``max_cells`` keys.
 
     Attributes:
         bins: The initial bins per variable (as ``progress``).
