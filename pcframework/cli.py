@@ -517,13 +517,13 @@ def eval_cmd(
     program_path = rd.inside("programs", f"{sel}.py")  # refuses an id that leaves the run
     rd.job_dir(sel)
     t = get_task(cfg.task)
-    from pcframework.train.job import job_payload, reward_spec
+    from pcframework.train.job import job_spec, reward_spec
 
     try:
         source = program_path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError):
         raise ConfigError(f"{program_path} cannot be read") from None
-    p = job_payload(
+    spec = job_spec(
         "eval",
         sel,
         run=rd,
@@ -536,10 +536,13 @@ def eval_cmd(
         reward=reward_spec(cfg, t, None),
         until_steps=1,
     )
-    p["eval_seeds"] = eval_seeds(cfg.seed, seeds or cfg.eval.seeds)
-    p["eval_episodes"] = episodes or cfg.eval.episodes
-    p["eval_file"] = "reeval.json"  # the run's own evaluation stays as it was
-    res = execute_job(p)
+    res = execute_job(
+        spec.evaluation(
+            eval_seeds(cfg.seed, seeds or cfg.eval.seeds),
+            episodes=episodes or cfg.eval.episodes,
+            eval_file="reeval.json",  # the run's own evaluation stays as it was
+        )
+    )
     if res.get("status") != "ok":
         raise ConfigError(f"evaluation failed: {res.get('error')}")
     typer.echo(f"{sel}: success {res['mean']:.3f} ± {res['std']:.3f} per seed {res['per_seed']}")

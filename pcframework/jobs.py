@@ -1,24 +1,11 @@
 """Training and evaluation jobs: one candidate or baseline, in its own process.
 
-A job payload is a plain dict (picklable for spawned processes and Ray). The
-job composes the stages for one policy: domain env -> progress program in the
-sandbox -> reward stage -> SB3 trainer, and writes everything into its job
-folder as it goes. Together with :mod:`pcframework.pipeline` it is the only
-code that sees every stage (DESIGN.md); it is split out so a worker process
-imports no more than it needs.
-
-Payload keys:
-    kind: ``"train"`` or ``"eval"``.
-    job_id, task (Task), domain (Domain), out_dir (str), seed (int),
-    program_source (str | None), program_kind (``progress`` | ``reward``),
-    binning, bonus (str | None), binning_params, bonus_params (dict), coef (float),
-    algo, policy, n_envs, hyperparams, device, torch_threads,
-    until_steps (int): train until this many env steps in total (resumes from
-        the job's checkpoint when there is one),
-    checkpoint_every (int), window (int), tick_budget (int), memoize (bool),
-    guarded (bool), call_timeout_s (float), worker_memory_mb (int): the job's
-        guarded worker for program calls (:class:`~pcframework.program.worker.GuardedProgram`),
-    eval_seeds (list[int]), eval_episodes (int), deterministic (bool) for ``eval``.
+A job is a :class:`~pcframework.train.job.JobSpec` (frozen, typed; it pickles to
+spawned processes and Ray). The job composes the stages for one policy: domain
+env -> progress program in the sandbox -> reward stage -> SB3 trainer, and
+writes everything into its job folder as it goes. Together with
+:mod:`pcframework.pipeline` it is the only code that sees every stage
+(DESIGN.md); it is split out so a worker process imports no more than it needs.
 """
 
 from __future__ import annotations
@@ -31,8 +18,9 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from pcframework.program.memo import BoundProgress
+    from pcframework.train.job import JobSpec
 
-__all__ = ["ProgressOf", "execute_job", "job_env_factory"]
+__all__ = ["JobEnvFactory", "ProgressOf", "execute_job", "job_env_factory"]
 
 
 class ProgressOf:
@@ -132,63 +120,73 @@ class ProgressOf:
         return self.memo.stats() if self.memo is not None else None
 
 
-def job_env_factory(payload: dict[str, Any], program: Any, *, for_eval: bool = False) -> Any:
-    """Return a factory of one env for the job: domain env, progress info, policy obs.
+class JobEnvFactory:
+    """A factory of one env of a job: domain env, progress info, policy obs.
 
     Args:
-        payload: The job payload.
+        domain: The task's domain.
+        task: The task.
+        progress_of: The shared :class:`ProgressOf`, or ``None`` without a program.
+
+    Attributes:
+        progress_of: The shared :class:`ProgressOf` (``None`` without a program).
+    """
+
+    def __init__(self, domain: Any, task: Any, progress_of: ProgressOf | None) -> None:
+        self.domain = domain
+        self.task = task
+        self.progress_of = progress_of
+
+    def __call__(self) -> Any:
+        """Build the env (outermost, :class:`~pcframework.train.actions.ActionCast`)."""
+        from pcframework.reward.progress_info import ProgressInfoWrapper
+        from pcframework.train.actions import ActionCast
+
+        env = self.domain.make_env(self.task)
+        if self.progress_of is not None:
+            env = ProgressInfoWrapper(env, progress_of=self.progress_of)
+        # SB3's numpy actions -> the space's
+        return ActionCast(self.domain.policy_wrapper(env, self.task))
+
+
+def job_env_factory(domain: Any, task: Any, program: Any, *, memoize: bool = True) -> JobEnvFactory:
+    """Return a factory of one env for a job: domain env, progress info, policy obs.
+
+    Args:
+        domain: The task's domain.
+        task: The task.
         program: The compiled program, or ``None``.
-        for_eval: Unused switch kept for symmetry (evaluation uses the same stack).
+        memoize: Memoize the program's calls (:class:`ProgressOf`).
 
     Returns:
-        A zero-argument callable building the env (outermost,
-        :class:`~pcframework.train.actions.ActionCast`); its ``progress_of`` attribute
-        is the shared :class:`ProgressOf` (``None`` without a program).
+        A zero-argument callable building the env; its ``progress_of`` attribute is
+        the :class:`ProgressOf` its envs share (``None`` without a program).
     """
-    from pcframework.reward.progress_info import ProgressInfoWrapper
-    from pcframework.train.actions import ActionCast
-
-    domain = payload["domain"]
-    task = payload["task"]
     progress_of = (
-        ProgressOf(domain, task, program, memoize=bool(payload.get("memoize", True)))
-        if program is not None
-        else None
+        ProgressOf(domain, task, program, memoize=memoize) if program is not None else None
     )
-
-    def make() -> Any:
-        env = domain.make_env(task)
-        if progress_of is not None:
-            env = ProgressInfoWrapper(env, progress_of=progress_of)
-        return ActionCast(domain.policy_wrapper(env, task))  # SB3's numpy actions -> the space's
-
-    make.progress_of = progress_of  # type: ignore[attr-defined]
-    return make
+    return JobEnvFactory(domain, task, progress_of)
 
 
-def _compile(payload: dict[str, Any]) -> Any:
-    source = payload.get("program_source")
-    if not source:
+def _compile(job: JobSpec) -> Any:
+    if not job.program_source:
         return None
     from pcframework.program import compile_program
 
-    helpers = payload["domain"].feature_library(payload["task"]).functions
+    helpers = job.domain.feature_library(job.task).functions
     program = compile_program(
-        source,
-        helpers,
-        kind=payload.get("program_kind", "progress"),
-        tick_budget=payload.get("tick_budget", 100_000),
+        job.program_source, helpers, kind=job.program_kind, tick_budget=job.tick_budget
     )
-    if not payload.get("guarded", True):
+    if not job.guarded:
         return program
     from pcframework.program.worker import GuardedProgram
 
     # forked now, before the job builds envs and its learner (no threads to inherit)
     return GuardedProgram(
         program,
-        name=f"program {payload.get('job_id', '')}".strip(),
-        call_timeout_s=float(payload.get("call_timeout_s", 2.0)),
-        memory_mb=int(payload.get("worker_memory_mb", 1024)),
+        name=f"program {job.job_id}",
+        call_timeout_s=job.call_timeout_s,
+        memory_mb=job.worker_memory_mb,
     )
 
 
@@ -207,7 +205,7 @@ def _truncate_curve(path: Path, upto_steps: int) -> None:
     path.write_text("".join(json.dumps(p) + "\n" for p in kept), encoding="utf-8")
 
 
-def _train(payload: dict[str, Any]) -> dict[str, Any]:
+def _train(job: JobSpec) -> dict[str, Any]:
     import torch
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
@@ -220,26 +218,26 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
     from pcframework.train.replay import load_replay_buffer, save_replay_buffer
     from pcframework.train.sb3 import build_algorithm, build_vec_env, load_algorithm
 
-    torch.set_num_threads(int(payload.get("torch_threads", 1)))
+    torch.set_num_threads(job.training.torch_threads)
     t0 = time.perf_counter()
-    out = Path(payload["out_dir"])
+    out = job.out_dir
     out.mkdir(parents=True, exist_ok=True)
-    task = payload["task"]
-    program = _compile(payload)
+    task = job.task
+    program = _compile(job)
     variables: list[Variable] = list(getattr(program, "variables", []) or [])
-    make = job_env_factory(payload, program)
-    n_envs = int(payload["n_envs"])
-    venv = build_vec_env([make] * n_envs, seed=int(payload["seed"]))
+    make = job_env_factory(job.domain, task, program, memoize=job.memoize)
+    n_envs = job.training.n_envs
+    venv = build_vec_env([make] * n_envs, seed=job.seed)
     binning, bonus = build_reward_stage(
-        payload.get("binning"),
-        payload["bonus"],
-        coef=float(payload["coef"]),
+        job.reward.binning,
+        job.reward.bonus,
+        coef=job.reward.coef,
         variables=variables,
         observation_space=venv.observation_space,
         n_envs=n_envs,
-        binning_params=payload.get("binning_params") or {},
-        bonus_params=payload.get("bonus_params") or {},
-        seed=int(payload["seed"]),
+        binning_params=dict(job.reward.binning_params),
+        bonus_params=dict(job.reward.bonus_params),
+        seed=job.seed,
     )
     venv = RewardVecEnvWrapper(venv, binning=binning, bonus=bonus, success_key=task.success_key)
 
@@ -248,14 +246,14 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
     tracker_state: dict[str, Any] = {}
     if (ckpt / "model.zip").is_file():
         model = load_algorithm(
-            payload["algo"],
+            job.training.algo,
             ckpt / "model.zip",
-            policy=payload["policy"],
+            policy=job.training.policy,
             observation_space=venv.observation_space,
             action_space=venv.action_space,
-            hyperparams=dict(payload.get("hyperparams") or {}),
+            hyperparams=dict(job.training.hyperparams),
             env=venv,
-            device=payload.get("device", "cpu"),
+            device=job.training.device,
             tensorboard_log=out / "tb",
         )
         venv.load(ckpt / "reward_state.npz")
@@ -265,25 +263,25 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
         _truncate_curve(metrics, int(model.num_timesteps))
     else:
         model = build_algorithm(
-            payload["algo"],
-            payload["policy"],
+            job.training.algo,
+            job.training.policy,
             venv,
-            seed=int(payload["seed"]),
-            hyperparams=dict(payload.get("hyperparams") or {}),
+            seed=job.seed,
+            hyperparams=dict(job.training.hyperparams),
             tensorboard_log=out / "tb",
-            device=payload.get("device", "cpu"),
+            device=job.training.device,
         )
-    until = int(payload["until_steps"])
+    until = job.until_steps
     tracker = SuccessTracker(
         task.success_key,
         metrics,
         progress_path=out / "progress.json",
         total_steps=until,
-        window=int(payload.get("window", 100)),
+        window=job.window,
         stats_fn=getattr(venv, "stats", None),
     )
     recorder = None
-    if variables and payload.get("program_kind", "progress") == "progress":
+    if variables and job.program_kind == "progress":
         from pcframework.train.trace import ProgressRecorder
 
         bins = getattr(binning, "bins", None)
@@ -300,7 +298,7 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
         tracker.episodes = tracker_state.get("episodes", 0)
         tracker.successes = tracker_state.get("successes", 0)
 
-    every = int(payload.get("checkpoint_every", 0))
+    every = job.checkpoint_every
 
     class _Checkpoint(BaseCallback):
         def __init__(self) -> None:
@@ -367,7 +365,7 @@ def _train(payload: dict[str, Any]) -> dict[str, Any]:
     venv.close()
     result = {
         "status": "ok",
-        "job_id": payload["job_id"],
+        "job_id": job.job_id,
         "train_success": tracker.success_rate,
         "env_steps": int(model.num_timesteps),
         "episodes": tracker.episodes,
@@ -389,59 +387,59 @@ def _rmtree(path: Path) -> None:
     shutil.rmtree(path, ignore_errors=True)
 
 
-def _evaluate(payload: dict[str, Any]) -> dict[str, Any]:
+def _evaluate(job: JobSpec) -> dict[str, Any]:
     import torch
 
     from pcframework.runs import write_json
     from pcframework.train.evaluate import evaluate_policy_success
     from pcframework.train.sb3 import load_algorithm
 
-    torch.set_num_threads(int(payload.get("torch_threads", 1)))
-    out = Path(payload["out_dir"])
-    program = _compile(payload)
-    make = job_env_factory(payload, program, for_eval=True)
+    torch.set_num_threads(job.training.torch_threads)
+    out = job.out_dir
+    program = _compile(job)
+    make = job_env_factory(job.domain, job.task, program, memoize=job.memoize)
     load_env = None
     probe = make()  # the spaces the model must fit
     spaces = (probe.observation_space, probe.action_space)
     probe.close()
-    if (payload.get("hyperparams") or {}).get("replay_buffer_class"):
+    if job.training.hyperparams.get("replay_buffer_class"):
         # SB3 rebuilds a HerReplayBuffer on load and needs an env for it (goal spaces)
         from stable_baselines3.common.vec_env import DummyVecEnv
 
         load_env = DummyVecEnv([make])
     model = load_algorithm(
-        payload["algo"],
+        job.training.algo,
         out / "model.zip",
-        policy=payload["policy"],
+        policy=job.training.policy,
         observation_space=spaces[0],
         action_space=spaces[1],
-        hyperparams=dict(payload.get("hyperparams") or {}),
+        hyperparams=dict(job.training.hyperparams),
         env=load_env,
         device="cpu",
     )
-    deterministic = bool(payload.get("deterministic", False))
+    deterministic = job.deterministic
     result = evaluate_policy_success(
         lambda obs: model.predict(obs, deterministic=deterministic)[0],
         make,
-        seeds=list(payload["eval_seeds"]),
-        episodes=int(payload["eval_episodes"]),
-        success_key=payload["task"].success_key,
+        seeds=list(job.eval_seeds),
+        episodes=job.eval_episodes,
+        success_key=job.task.success_key,
         trace_key="pcf_progress" if program is not None else None,
         trace_episodes=3 if program is not None else 0,
     )
     if load_env is not None:
         load_env.close()
     _close(program)
-    data = {"status": "ok", "job_id": payload["job_id"], **result.to_dict()}
-    write_json(out / payload.get("eval_file", "eval.json"), data)
+    data = {"status": "ok", "job_id": job.job_id, **result.to_dict()}
+    write_json(out / job.eval_file, data)
     return data
 
 
-def execute_job(payload: dict[str, Any]) -> dict[str, Any]:
+def execute_job(job: JobSpec) -> dict[str, Any]:
     """Run one job (in whatever process the executor chose).
 
     Args:
-        payload: See the module docstring.
+        job: The job, from :func:`pcframework.train.job.job_spec`.
 
     Returns:
         A JSON-ready result dict with ``status`` ``"ok"`` or ``"failed"``.
@@ -449,29 +447,27 @@ def execute_job(payload: dict[str, Any]) -> dict[str, Any]:
     from pcframework.errors import PcfError
 
     try:
-        if payload["kind"] == "train":
-            return _train(payload)
-        if payload["kind"] == "eval":
-            return _evaluate(payload)
-        raise ValueError(f"unknown job kind {payload['kind']!r}")
+        if job.kind == "train":
+            return _train(job)
+        if job.kind == "eval":
+            return _evaluate(job)
+        raise ValueError(f"unknown job kind {job.kind!r}")
     except PcfError as exc:
-        result = {"status": "failed", "job_id": payload.get("job_id"), "error": str(exc)}
+        result = {"status": "failed", "job_id": job.job_id, "error": str(exc)}
     except Exception as exc:  # noqa: BLE001 - one job's failure must not end the run
         import traceback
 
         result = {
             "status": "failed",
-            "job_id": payload.get("job_id"),
+            "job_id": job.job_id,
             "error": f"{type(exc).__name__}: {exc}".splitlines()[0][:300],
             "traceback": traceback.format_exc(limit=15),
         }
     try:
         from pcframework.runs import write_json
 
-        name = (
-            "result.json" if payload["kind"] == "train" else payload.get("eval_file", "eval.json")
-        )
-        write_json(Path(payload["out_dir"]) / name, result)
+        name = "result.json" if job.kind == "train" else job.eval_file
+        write_json(job.out_dir / name, result)
     except OSError:
         pass
     return result

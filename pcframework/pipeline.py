@@ -41,9 +41,11 @@ from pcframework.synthesis import (
     synthesis_stage,
 )
 from pcframework.train.job import (
+    JobSpec,
+    RewardSpec,
     job_done,
-    job_payload,
     job_result,
+    job_spec,
     reward_spec,
     run_reward,
     training_settings,
@@ -75,7 +77,7 @@ def plan(config: RunConfig) -> dict[str, Any]:
     reward = reward_spec(config, task, None)
     train = training_settings(config, task)
     k = config.program.samples
-    steps = train["steps"]
+    steps = train.steps
     reflection: list[dict[str, Any]] = []
     if config.program.rounds > 1:
         from pcframework.rounds import round_plan
@@ -102,25 +104,25 @@ def plan(config: RunConfig) -> dict[str, Any]:
         "baseline_env_steps": len(config.baselines) * steps,
         "eval_seeds": config.eval.seeds,
         "eval_episodes_per_seed": config.eval.episodes,
-        "n_envs": train["n_envs"],
-        "algo": train["algo"],
+        "n_envs": train.n_envs,
+        "algo": train.algo,
         "reward": {
             "preset": run_reward(config, task).preset,
-            "binning": reward["binning"],
-            "bonus": reward["bonus"],
-            "coef": reward["coef"],
-            "binning_params": reward["binning_params"],
-            "bonus_params": reward["bonus_params"],
+            "binning": reward.binning,
+            "bonus": reward.bonus,
+            "coef": reward.coef,
+            "binning_params": reward.binning_params,
+            "bonus_params": reward.bonus_params,
             "task_defaults": task.training.reward.model_dump(exclude_defaults=True),
         },
     }
 
 
-def _describe_reward(spec: dict[str, Any]) -> str:
+def _describe_reward(spec: RewardSpec) -> str:
     """One line: binning / bonus, coefficient and params of a job's reward."""
-    params = {**spec["binning_params"], **spec["bonus_params"]}
+    params = {**spec.binning_params, **spec.bonus_params}
     extra = "".join(f" {k}={v}" for k, v in sorted(params.items()))
-    return f"{spec['binning'] or '-'} / {spec['bonus']} coef={spec['coef']:g}{extra}"
+    return f"{spec.binning or '-'} / {spec.bonus} coef={spec.coef:g}{extra}"
 
 
 def _check_baselines(names: list[str]) -> None:
@@ -187,20 +189,20 @@ def run(
     candidates = synthesis_stage(rd, config, task_obj, domain, state, say)
 
     # 2-3. training and selection
-    steps = training_settings(config, task_obj)["steps"]
+    steps = training_settings(config, task_obj).steps
     job = partial(
-        job_payload, "train", run=rd, config=config, task=task_obj, domain=domain, until_steps=steps
+        job_spec, "train", run=rd, config=config, task=task_obj, domain=domain, until_steps=steps
     )
     with ProgressView(progress) as view:
 
-        def launch(payloads: list[dict[str, Any]]) -> list[dict[str, Any]]:
-            todo = [p for p in payloads if not job_done(p)]
-            view.track(payloads)
+        def launch(jobs: list[JobSpec]) -> list[dict[str, Any]]:
+            todo = [p for p in jobs if not job_done(p)]
+            view.track(jobs)
             results = executor.map(_job_entry(), todo, poll=view.poll) if todo else []
-            by_id = {p["job_id"]: r for p, r in zip(todo, results, strict=True)}
-            return [by_id.get(p["job_id"]) or job_result(p) for p in payloads]
+            by_id = {p.job_id: r for p, r in zip(todo, results, strict=True)}
+            return [by_id.get(p.job_id) or job_result(p) for p in jobs]
 
-        base_payloads = {
+        base_jobs = {
             b: job(
                 f"baseline-{b}",
                 seed=_train_seed(config.seed, 0),
@@ -216,19 +218,19 @@ def run(
         from pcframework.rounds import Training
         from pcframework.rounds import train as train_candidates
 
-        results, selected, candidates, cand_payloads = train_candidates(
+        results, selected, candidates, cand_jobs = train_candidates(
             Training(
                 rd=rd,
                 config=config,
                 launch=launch,
-                payload_for=lambda cid, source, i: job(
+                job_for=lambda cid, source, i: job(
                     cid,
                     seed=_train_seed(config.seed, i),
                     source=source,
                     program_kind="progress",
                     reward=reward,
                 ),
-                base_payloads=base_payloads,
+                base_jobs=base_jobs,
                 steps=steps,
                 ask=lambda messages, n, where: ask_for_programs(
                     task_obj,
@@ -248,7 +250,7 @@ def run(
         say(f"selected: {selected['id'] if selected else 'none'}")
 
         # 4. baselines that need a program
-        late_payloads = _late_baselines(
+        late_jobs = _late_baselines(
             job,
             lambda b: baseline_program(b, rd, config, task_obj, domain, candidates, selected),
             rd,
@@ -257,11 +259,11 @@ def run(
             results,
             say,
         )
-        for p, r in zip(late_payloads, launch(late_payloads), strict=True):
-            results[p["job_id"]] = r
+        for p, r in zip(late_jobs, launch(late_jobs), strict=True):
+            results[p.job_id] = r
 
         # 5. evaluation on fresh seeds
-        jobs = [*cand_payloads.values(), *base_payloads.values(), *late_payloads]
+        jobs = [*cand_jobs.values(), *base_jobs.values(), *late_jobs]
         seeds, evals = _evaluate(executor, config, selected, results, jobs, say)
     write_json(rd.path / "eval.json", {"seeds": seeds, "results": evals})
     rd.mark("eval")
@@ -277,23 +279,23 @@ def run(
 
 
 def _late_baselines(
-    job: Callable[..., dict[str, Any]],
+    job: Callable[..., JobSpec],
     program_for: Callable[[str], tuple[str | None, str, str]],
     rd: RunDir,
     config: RunConfig,
     task: Task,
     results: dict[str, dict[str, Any]],
     say: Callable[[str], None],
-) -> list[dict[str, Any]]:
+) -> list[JobSpec]:
     """Step 4: the jobs of the baselines that need a program (the selected one, an LLM reward).
 
     A baseline without a program is recorded as failed in ``results`` and in its
     ``result.json``, where the report and a resume read it.
 
     Returns:
-        The payloads of the baselines that have a program.
+        The jobs of the baselines that have a program.
     """
-    payloads = []
+    jobs = []
     for b in config.baselines:
         if not REWARD_PRESETS[b]["uses_program"]:
             continue
@@ -304,7 +306,7 @@ def _late_baselines(
             results[f"baseline-{b}"] = failed
             say(f"baseline {b} failed: {why}")
             continue
-        payloads.append(
+        jobs.append(
             job(
                 f"baseline-{b}",
                 seed=_train_seed(config.seed, 0),
@@ -313,7 +315,7 @@ def _late_baselines(
                 reward=reward_spec(config, task, b),
             )
         )
-    return payloads
+    return jobs
 
 
 def _evaluate(
@@ -321,7 +323,7 @@ def _evaluate(
     config: RunConfig,
     selected: dict[str, Any] | None,
     results: dict[str, dict[str, Any]],
-    jobs: list[dict[str, Any]],
+    jobs: list[JobSpec],
     say: Callable[[str], None],
 ) -> tuple[list[int], dict[str, Any]]:
     """Step 5: the selected policy and every baseline that trained, on fresh seeds.
@@ -334,22 +336,22 @@ def _evaluate(
     from pcframework.train.evaluate import eval_seeds
 
     seeds = eval_seeds(config.seed, config.eval.seeds)
-    jobs_by_id = {p["job_id"]: p for p in jobs}
+    jobs_by_id = {p.job_id: p for p in jobs}
     wanted = ([selected["id"]] if selected else []) + [f"baseline-{b}" for b in config.baselines]
-    eval_payloads = [
-        dict(jobs_by_id[job_id], kind="eval", eval_seeds=seeds)
+    eval_jobs = [
+        jobs_by_id[job_id].evaluation(seeds)
         for job_id in wanted
         if results.get(job_id, {}).get("status") == "ok"
     ]
     evals = {}
-    todo = [p for p in eval_payloads if not (Path(p["out_dir"]) / "eval.json").is_file()]
+    todo = [p for p in eval_jobs if not (p.out_dir / p.eval_file).is_file()]
     if todo:
         say(f"evaluating {len(todo)} policies on {len(seeds)} fresh seeds")
         for p, r in zip(todo, executor.map(_job_entry(), todo), strict=True):
-            evals[p["job_id"]] = r
-    for p in eval_payloads:
-        if p["job_id"] not in evals:
-            evals[p["job_id"]] = read_json(Path(p["out_dir"]) / "eval.json")
+            evals[p.job_id] = r
+    for p in eval_jobs:
+        if p.job_id not in evals:
+            evals[p.job_id] = read_json(p.out_dir / p.eval_file)
     return seeds, evals
 
 
@@ -379,7 +381,7 @@ def _train_seed(master: int, index: int) -> int:
     return training_seed(master, index)
 
 
-def _job_entry() -> Callable[[dict[str, Any]], dict[str, Any]]:
+def _job_entry() -> Callable[[JobSpec], dict[str, Any]]:
     from pcframework.jobs import execute_job
 
     return execute_job
@@ -424,7 +426,7 @@ def train_one(
     if program_source:
         write_text(rd.programs / "program.py", program_source)
     train = training_settings(config, task_obj)
-    payload = job_payload(
+    spec = job_spec(
         "train",
         "train",
         run=rd,
@@ -435,14 +437,14 @@ def train_one(
         source=program_source if chosen.uses_program else None,
         program_kind=kind,
         reward=reward_spec(config, task_obj, None),
-        until_steps=train["steps"],
+        until_steps=train.steps,
     )
     from pcframework.train.executors import LocalExecutor
 
     executor = LocalExecutor(1)
     with ProgressView(progress) as view:
-        view.track([payload])
-        result = executor.map(_job_entry(), [payload], poll=view.poll)[0]
+        view.track([spec])
+        result = executor.map(_job_entry(), [spec], poll=view.poll)[0]
     out: dict[str, Any] = {
         "task": task_obj.name,
         "reward": own_reward.preset,
@@ -454,7 +456,7 @@ def train_one(
     if evaluate and result.get("status") == "ok":
         from pcframework.train.evaluate import eval_seeds
 
-        ev = dict(payload, kind="eval", eval_seeds=eval_seeds(config.seed, config.eval.seeds))
+        ev = spec.evaluation(eval_seeds(config.seed, config.eval.seeds))
         er = executor.map(_job_entry(), [ev])[0]
         out["eval_status"] = er.get("status")
         out["eval_success_mean"] = er.get("mean")

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from pcframework.train.job import JobSpec
 
 __all__ = ["ProgressView"]
 
@@ -35,22 +39,22 @@ class ProgressView:
             self._progress.start()
         return self
 
-    def track(self, payloads: list[dict[str, Any]]) -> None:
+    def track(self, jobs: Sequence[JobSpec]) -> None:
         """Add a bar per new job, and update the total of a job seen before.
 
         Args:
-            payloads: The jobs' payloads (``job_id``, ``until_steps``, ``out_dir``).
+            jobs: The jobs (their ``job_id``, ``until_steps`` and ``out_dir`` are read).
         """
         if not self.enabled:
             return
-        for p in payloads:
-            key = p["job_id"]
+        for job in jobs:
+            key = job.job_id
             if key in self._bars:
                 bar = self._bars[key][1]
-                self._progress.update(bar, total=p["until_steps"])
+                self._progress.update(bar, total=job.until_steps)
                 continue
-            bar = self._progress.add_task(key, total=p["until_steps"], success="")
-            self._bars[key] = (Path(p["out_dir"]) / "progress.json", bar)
+            bar = self._progress.add_task(key, total=job.until_steps, success="")
+            self._bars[key] = (job.out_dir / "progress.json", bar)
 
     def poll(self) -> None:
         """Move each bar to the steps and success its job's ``progress.json`` reports."""

@@ -30,11 +30,12 @@ from typing import Any
 
 from pcframework.config import RunConfig
 from pcframework.runs import RunDir, read_jsonl, write_json, write_text
+from pcframework.train.job import JobSpec
 from pcframework.train.select import HalvingRound, Scored, best_of, halving_schedule, keep_best
 
 __all__ = ["Training", "explore_schedule", "round_plan", "select", "successive_halving", "train"]
 
-Launch = Callable[[list[dict[str, Any]]], list[dict[str, Any]]]
+Launch = Callable[[list[JobSpec]], list[dict[str, Any]]]
 
 
 def explore_schedule(k: int, steps: int, eta: int) -> list[HalvingRound]:
@@ -78,8 +79,8 @@ def round_plan(k: int, rounds: int, steps: int, eta: int) -> list[dict[str, Any]
 
 def successive_halving(
     launch: Launch,
-    cand_payloads: dict[str, dict[str, Any]],
-    base_payloads: dict[str, dict[str, Any]],
+    cand_jobs: dict[str, JobSpec],
+    base_jobs: dict[str, JobSpec],
     schedule: list[HalvingRound],
     say: Callable[[str], None],
     *,
@@ -88,9 +89,10 @@ def successive_halving(
     """Train candidates rung by rung of ``schedule``, keeping the best of each rung.
 
     Args:
-        launch: Runs job payloads, returns their results in order.
-        cand_payloads: Payload per candidate id (``until_steps`` is updated).
-        base_payloads: Baselines, trained with the schedule's last rung.
+        launch: Runs jobs, returns their results in order.
+        cand_jobs: Job per candidate id; a rung's survivors are replaced by their
+            copies with the rung's ``until_steps``.
+        base_jobs: Baselines, trained with the schedule's last rung.
         schedule: The halving rungs.
         say: One-line status messages.
         rungs: Train only the first ``rungs`` rungs (default: all).
@@ -98,16 +100,16 @@ def successive_halving(
     Returns:
         ``(results, log)``: the last result per job id and one entry per rung.
     """
-    alive = list(cand_payloads)
+    alive = list(cand_jobs)
     results: dict[str, dict[str, Any]] = {}
     log: list[dict[str, Any]] = []
     n = len(schedule) if rungs is None else rungs
     for rnd in schedule[:n]:
-        payloads = [dict(cand_payloads[c], until_steps=rnd.until_steps) for c in alive]
-        extra = list(base_payloads.values()) if rnd.index == len(schedule) - 1 else []
+        jobs = [cand_jobs[c].until(rnd.until_steps) for c in alive]
+        extra = list(base_jobs.values()) if rnd.index == len(schedule) - 1 else []
         say(f"halving round {rnd.index}: {len(alive)} candidates to {rnd.until_steps:,} steps")
-        for p, r in zip(payloads + extra, launch(payloads + extra), strict=True):
-            results[p["job_id"]] = r
+        for p, r in zip(jobs + extra, launch(jobs + extra), strict=True):
+            results[p.job_id] = r
         scored = [_scored(c, results[c]) for c in alive]
         keep_n = schedule[rnd.index + 1].survivors if rnd.index + 1 < len(schedule) else 1
         kept = [s.id for s in keep_best(scored, keep_n)]
@@ -121,9 +123,8 @@ def successive_halving(
             }
         )
         alive = kept or alive[:1]
-        for p in cand_payloads.values():
-            if p["job_id"] in alive:
-                p["until_steps"] = rnd.until_steps
+        for c in alive:
+            cand_jobs[c] = cand_jobs[c].until(rnd.until_steps)
     return results, log
 
 
@@ -172,9 +173,9 @@ class Training:
     Args:
         rd: The run directory.
         config: The run config.
-        launch: Runs job payloads (resumed jobs are read back), results in order.
-        payload_for: ``(candidate id, source, index) -> payload`` of a training job.
-        base_payloads: The baselines that need no program.
+        launch: Runs jobs (resumed jobs are read back), results in order.
+        job_for: ``(candidate id, source, index) -> job`` of a training job.
+        base_jobs: The baselines that need no program.
         steps: The full budget per policy.
         ask: ``(messages, samples, run_dir) -> synthesize's candidates``, asking the
             LLM with already rendered messages.
@@ -189,16 +190,16 @@ class Training:
         rd: RunDir,
         config: RunConfig,
         launch: Launch,
-        payload_for: Callable[[str, str, int], dict[str, Any]],
-        base_payloads: dict[str, dict[str, Any]],
+        job_for: Callable[[str, str, int], JobSpec],
+        base_jobs: dict[str, JobSpec],
         steps: int,
         ask: Callable[[list[dict[str, str]], int, Path], list[Any]],
         render: Callable[[list[dict[str, Any]]], list[dict[str, str]]],
         say: Callable[[str], None],
     ) -> None:
-        self.rd, self.config, self.launch, self.payload_for = rd, config, launch, payload_for
-        self.base_payloads, self.steps, self.ask, self.render, self.say = (
-            base_payloads,
+        self.rd, self.config, self.launch, self.job_for = rd, config, launch, job_for
+        self.base_jobs, self.steps, self.ask, self.render, self.say = (
+            base_jobs,
             steps,
             ask,
             render,
@@ -257,7 +258,7 @@ def train(
     dict[str, dict[str, Any]],
     dict[str, Any] | None,
     list[dict[str, Any]],
-    dict[str, dict[str, Any]],
+    dict[str, JobSpec],
 ]:
     """Train, (with rounds) diagnose and revise, and select.
 
@@ -267,36 +268,36 @@ def train(
             then with every later round's too).
 
     Returns:
-        ``(results, selected, candidates, payloads)``: the last training result per
+        ``(results, selected, candidates, jobs)``: the last training result per
         job id, the selected candidate (or ``None``), every round's candidates, and
-        the payload per candidate id (for evaluation).
+        the training job per candidate id (for evaluation).
     """
     config = t.config
     ok = _trainable(candidates)
-    payloads = {c["id"]: t.payload_for(c["id"], c["source"], i) for i, c in enumerate(ok)}
+    jobs = {c["id"]: t.job_for(c["id"], c["source"], i) for i, c in enumerate(ok)}
     if config.program.rounds == 1:
         results: dict[str, dict[str, Any]] = {}
         log: list[dict[str, Any]] = []
-        if config.selection.method == "halving" and len(payloads) > 1:
-            schedule = halving_schedule(len(payloads), t.steps, config.selection.halving_eta)
-            results, log = successive_halving(t.launch, payloads, t.base_payloads, schedule, t.say)
+        if config.selection.method == "halving" and len(jobs) > 1:
+            schedule = halving_schedule(len(jobs), t.steps, config.selection.halving_eta)
+            results, log = successive_halving(t.launch, jobs, t.base_jobs, schedule, t.say)
         else:
-            jobs = list(payloads.values()) + list(t.base_payloads.values())
-            for p, r in zip(jobs, t.launch(jobs), strict=True):
-                results[p["job_id"]] = r
+            todo = list(jobs.values()) + list(t.base_jobs.values())
+            for p, r in zip(todo, t.launch(todo), strict=True):
+                results[p.job_id] = r
         trained = _diagnose_all(t.rd, [c["id"] for c in ok])
         _say_failures(t, 1, candidates, trained)
-        return results, select(t.rd, candidates, results, config, log), candidates, payloads
-    return _rounds(t, candidates, payloads)
+        return results, select(t.rd, candidates, results, config, log), candidates, jobs
+    return _rounds(t, candidates, jobs)
 
 
 def _rounds(
-    t: Training, candidates: list[dict[str, Any]], payloads: dict[str, dict[str, Any]]
+    t: Training, candidates: list[dict[str, Any]], jobs: dict[str, JobSpec]
 ) -> tuple[
     dict[str, dict[str, Any]],
     dict[str, Any] | None,
     list[dict[str, Any]],
-    dict[str, dict[str, Any]],
+    dict[str, JobSpec],
 ]:
     config, rd = t.config, t.rd
     eta = config.selection.halving_eta
@@ -315,18 +316,19 @@ def _rounds(
                 "synthesis", [{k: v for k, v in c.items() if k != "source"} for c in candidates]
             )
         ok = _trainable(mine)
-        first_index = len(payloads)
+        first_index = len(jobs)
         for i, c in enumerate(ok):
-            payloads.setdefault(c["id"], t.payload_for(c["id"], c["source"], first_index + i))
-        round_payloads = {c["id"]: payloads[c["id"]] for c in ok}
+            jobs.setdefault(c["id"], t.job_for(c["id"], c["source"], first_index + i))
+        round_jobs = {c["id"]: jobs[c["id"]] for c in ok}
         log: list[dict[str, Any]] = []
-        if round_payloads:
-            schedule = explore_schedule(len(round_payloads), t.steps, eta)
+        if round_jobs:
+            schedule = explore_schedule(len(round_jobs), t.steps, eta)
             full = [*schedule, HalvingRound(len(schedule), 1, t.steps)]
             res, log = successive_halving(
-                t.launch, round_payloads, {}, full, t.say, rungs=len(schedule)
+                t.launch, round_jobs, {}, full, t.say, rungs=len(schedule)
             )
             results.update(res)
+            jobs.update(round_jobs)  # the survivors' copies, with their until_steps
         deepest = log[-1]["trained"] if log else []
         pool.extend(_scored(c, results[c]) for c in deepest)
         trained = _diagnose_all(rd, [c["id"] for c in ok])
@@ -351,10 +353,10 @@ def _rounds(
     if best:
         winner = best[0].id
         t.say(f"carrying {winner}, the best program of any round, to {t.steps:,} steps")
-        jobs = [dict(payloads[winner], until_steps=t.steps), *t.base_payloads.values()]
-        for p, r in zip(jobs, t.launch(jobs), strict=True):
-            results[p["job_id"]] = r
-        payloads[winner]["until_steps"] = t.steps
+        jobs[winner] = jobs[winner].until(t.steps)
+        todo = [jobs[winner], *t.base_jobs.values()]
+        for p, r in zip(todo, t.launch(todo), strict=True):
+            results[p.job_id] = r
         _diagnose_all(rd, [winner])
         final_log = [
             {
@@ -366,11 +368,11 @@ def _rounds(
             }
         ]
     else:
-        jobs = list(t.base_payloads.values())
-        for p, r in zip(jobs, t.launch(jobs) if jobs else [], strict=True):
-            results[p["job_id"]] = r
+        todo = list(t.base_jobs.values())
+        for p, r in zip(todo, t.launch(todo) if todo else [], strict=True):
+            results[p.job_id] = r
     selected = select(rd, candidates, results, config, final_log or [{"trained": []}])
-    return results, selected, candidates, payloads
+    return results, selected, candidates, jobs
 
 
 def _llm_totals(ledger: Path, start: int, end: int) -> dict[str, Any]:

@@ -12,8 +12,9 @@ On the reference replies and the rollout states of a task:
   rewards and give one finite number per state;
 * a short training and a fresh-seed evaluation through the job code of
   ``pcf run`` (:func:`pcframework.jobs.execute_job`) with the task's algorithm,
-  its reward defaults and its first progress reply; the job payload must pickle
-  (``pcf run`` sends it to a spawned worker).
+  its reward defaults and its first progress reply; the job
+  (:class:`~pcframework.train.job.JobSpec`) must pickle (``pcf run`` sends it
+  to a spawned worker).
 
 Each problem is reported (not only the first of a helper or reply).
 """
@@ -294,14 +295,14 @@ def check_short_training(
     from pcframework.jobs import execute_job
     from pcframework.runs import RunDir
     from pcframework.train.evaluate import eval_seeds
-    from pcframework.train.job import job_payload, reward_spec, training_settings
+    from pcframework.train.job import job_spec, reward_spec, training_settings
 
     base = RunConfig(seed=seed)
     if source is None:
         base.reward.preset = "sparse"
     train = training_settings(base, task)
-    n_envs = min(int(train["n_envs"]), 2)
-    hyper = _short_hyperparams(train["algo"], train["hyperparams"], steps, n_envs)
+    n_envs = min(train.n_envs, 2)
+    hyper = _short_hyperparams(train.algo, train.hyperparams, steps, n_envs)
     with tempfile.TemporaryDirectory(prefix="pcf-check-") as tmp:
         cfg = base.model_copy(
             update={
@@ -312,7 +313,7 @@ def check_short_training(
             }
         )
         rd = RunDir.create(cfg.out, task.name)
-        payload = job_payload(
+        job = job_spec(
             "train",
             "c0",
             run=rd,
@@ -324,23 +325,21 @@ def check_short_training(
             program_kind="progress",
             reward=reward_spec(cfg, task, None),
             until_steps=steps,
-        )
-        payload["checkpoint_every"] = 0
+        ).model_copy(update={"checkpoint_every": 0})
         try:
-            pickle.dumps(payload)
+            pickle.dumps(job)
         except Exception as exc:  # noqa: BLE001
             add(
                 f"the training job does not pickle ({_err(exc)}); pcf run sends the domain "
                 "and task to a spawned worker process"
             )
             return None
-        what = f"a {steps}-step {train['algo']} training through pcf run's job"
-        result = execute_job(payload)
+        what = f"a {steps}-step {train.algo} training through pcf run's job"
+        result = execute_job(job)
         if result.get("status") != "ok":
             add(f"{what} failed: {result.get('error')}")
             return None
-        ev = dict(payload, kind="eval", eval_seeds=eval_seeds(seed, 1), eval_episodes=1)
-        evaluation = execute_job(ev)
+        evaluation = execute_job(job.evaluation(eval_seeds(seed, 1), episodes=1))
         if evaluation.get("status") != "ok":
             add(f"the evaluation after {what} failed: {evaluation.get('error')}")
             return None

@@ -1,9 +1,11 @@
 """Where training jobs run: a local pool of processes, or Ray.
 
 An executor runs ``fn(payload)`` for many payloads and returns one result per
-payload, in order. It knows nothing about what a job does. A job whose process
-dies (segfault, out of memory, SIGKILL) comes back as a failure record instead
-of taking the others down.
+payload, in order. It knows nothing about what a job does: a payload is whatever
+``fn`` takes and pickles (the pipeline's is a
+:class:`~pcframework.train.job.JobSpec`). A job whose process dies (segfault,
+out of memory, SIGKILL) comes back as a failure record instead of taking the
+others down.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import queue
 import time
 import traceback
 from collections.abc import Callable, Sequence
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 from pcframework.errors import ConfigError
 
@@ -36,7 +38,10 @@ UNGUARDED_MAIN_MESSAGE = (
     "'if __name__ == \"__main__\":'"
 )
 
-JobFn = Callable[[dict[str, Any]], dict[str, Any]]
+P = TypeVar("P")
+"""A job's payload: whatever the job function takes (it must pickle)."""
+
+JobFn = Callable[[P], dict[str, Any]]
 PollFn = Callable[[], None]
 
 
@@ -52,7 +57,7 @@ class Executor(Protocol):
     """Runs jobs; see module docstring."""
 
     def map(
-        self, fn: JobFn, payloads: Sequence[dict[str, Any]], poll: PollFn | None = None
+        self, fn: JobFn[P], payloads: Sequence[P], poll: PollFn | None = None
     ) -> list[dict[str, Any]]:
         """Run ``fn`` on each payload; call ``poll`` about twice a second."""
         ...
@@ -71,7 +76,7 @@ def _exit_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True, name="pcf-parent-watch").start()
 
 
-def _child(fn: JobFn, payload: dict[str, Any], out: Any, parent: int | None = None) -> None:
+def _child(fn: JobFn[Any], payload: Any, out: Any, parent: int | None = None) -> None:
     if parent is not None:
         _exit_with_parent(parent)
     try:
@@ -96,7 +101,7 @@ class LocalExecutor:
         self.workers = workers or default_workers()
 
     def map(
-        self, fn: JobFn, payloads: Sequence[dict[str, Any]], poll: PollFn | None = None
+        self, fn: JobFn[P], payloads: Sequence[P], poll: PollFn | None = None
     ) -> list[dict[str, Any]]:
         """Run the jobs; see :class:`Executor`."""
         if not payloads:
@@ -117,8 +122,8 @@ class LocalExecutor:
     def _loop(
         self,
         ctx: Any,
-        fn: JobFn,
-        payloads: Sequence[dict[str, Any]],
+        fn: JobFn[P],
+        payloads: Sequence[P],
         results: list[dict[str, Any] | None],
         pending: list[int],
         running: dict[int, tuple[Any, Any]],
@@ -178,7 +183,7 @@ class RayExecutor:
         self.num_cpus = num_cpus
 
     def map(
-        self, fn: JobFn, payloads: Sequence[dict[str, Any]], poll: PollFn | None = None
+        self, fn: JobFn[P], payloads: Sequence[P], poll: PollFn | None = None
     ) -> list[dict[str, Any]]:
         """Run the jobs; see :class:`Executor`."""
         ray = self._ray
@@ -202,7 +207,7 @@ class RayExecutor:
         return [r if r is not None else {"status": "failed", "error": "no result"} for r in results]
 
 
-def _ray_job(fn: JobFn, payload: dict[str, Any]) -> dict[str, Any]:
+def _ray_job(fn: JobFn[Any], payload: Any) -> dict[str, Any]:
     try:
         return fn(payload)
     except Exception as exc:  # noqa: BLE001

@@ -1,15 +1,26 @@
 """The job contract: what the pipeline and the CLI hand to the job runner.
 
-One public place builds a job's payload, so ``pcf run``, ``pcf train``, ``pcf eval``
-and the author kit's short training cannot drift apart: :func:`training_settings`
-and :func:`reward_spec` resolve a run's settings against the task's defaults, and
-:func:`job_payload` puts them together with the job's id, seed and program.
+A job is a :class:`JobSpec`: a frozen, typed record of everything one training or
+evaluation job needs, with its reward (:class:`RewardSpec`) and training settings
+(:class:`TrainingSettings`) nested. One public place builds it, so ``pcf run``,
+``pcf train``, ``pcf eval`` and the author kit's short training cannot drift apart:
+:func:`training_settings` and :func:`reward_spec` resolve a run's settings against
+the task's defaults, and :func:`job_spec` puts them together with the job's id, seed
+and program. A spec is never changed in place: :meth:`JobSpec.until` and
+:meth:`JobSpec.evaluation` return changed copies.
+
+A spec is the parent process's own object: it pickles to a spawned worker or a
+Ray task (its task and domain with it) and is never written to a run directory;
+a resumed run builds its specs again from the run's config.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
 
 from pcframework.config import RewardConfig, RunConfig, with_task_defaults
 from pcframework.domain import Domain, Task
@@ -17,16 +28,156 @@ from pcframework.errors import RunDirError
 from pcframework.runs import RunDir, read_json
 
 __all__ = [
+    "JobSpec",
+    "RewardSpec",
+    "TrainingSettings",
     "job_done",
-    "job_payload",
     "job_result",
+    "job_spec",
     "reward_spec",
     "run_reward",
     "training_settings",
 ]
 
 
-def training_settings(config: RunConfig, task: Task) -> dict[str, Any]:
+class RewardSpec(BaseModel):
+    """The reward of a job, resolved: strategies by name, their params, the coefficient.
+
+    Attributes:
+        binning: The binning's registered name, or ``None`` for a bonus without one.
+        bonus: The bonus's registered name.
+        binning_params: Constructor arguments of the binning.
+        bonus_params: Constructor arguments of the bonus.
+        coef: The bonus coefficient lambda.
+        uses_program: Whether the reward needs an LLM-written program.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    binning: str | None
+    bonus: str
+    binning_params: dict[str, Any] = Field(default_factory=dict)
+    bonus_params: dict[str, Any] = Field(default_factory=dict)
+    coef: float
+    uses_program: bool
+
+
+class TrainingSettings(BaseModel):
+    """The training settings of a run's jobs: the task's defaults under the user's.
+
+    Attributes:
+        algo: SB3 algorithm name.
+        policy: SB3 policy name.
+        steps: The full budget of env steps per policy.
+        n_envs: Vectorized environments per job.
+        hyperparams: Algorithm keyword arguments (the user's over the task's).
+        device: Torch device.
+        torch_threads: ``torch.set_num_threads`` value of each job's process.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    algo: str
+    policy: str
+    steps: int = Field(gt=0)
+    n_envs: int = Field(gt=0)
+    hyperparams: dict[str, Any] = Field(default_factory=dict)
+    device: str = "cpu"
+    torch_threads: int = Field(default=1, ge=1)
+
+
+class JobSpec(BaseModel):
+    """One training or evaluation job, as the job runner (:mod:`pcframework.jobs`) reads it.
+
+    Build one with :func:`job_spec`; copy it with :meth:`until` or :meth:`evaluation`
+    (or ``model_copy(update=...)``). Frozen: assigning a field raises, and unknown
+    fields are refused.
+
+    Attributes:
+        kind: ``"train"`` or ``"eval"``.
+        job_id: A candidate id, ``baseline-NAME`` or ``train``.
+        task: The task.
+        domain: Its domain.
+        out_dir: The job's folder in the run directory.
+        seed: The training seed.
+        program_source: The program's source, or ``None`` for rewards that need none.
+        program_kind: ``"progress"`` or ``"reward"`` (a dense LLM-written reward).
+        reward: The job's reward.
+        training: The run's training settings.
+        until_steps: Train until this many env steps in total (a job resumes from
+            its checkpoint when there is one).
+        checkpoint_every: Env steps between checkpoints (0: only at the end).
+        window: Training episodes averaged for the success score.
+        tick_budget: Sandbox tick budget per program call.
+        memoize: Memoize program calls on the fields the program reads.
+        guarded: Run program calls in a guarded worker
+            (:class:`~pcframework.program.worker.GuardedProgram`).
+        call_timeout_s: Wall-clock limit of one guarded call.
+        worker_memory_mb: Address space the guarded worker may add.
+        eval_seeds: Fresh seeds an ``eval`` job evaluates on.
+        eval_episodes: Episodes per evaluation seed.
+        deterministic: Evaluate the deterministic policy.
+        eval_file: Where in ``out_dir`` an ``eval`` job writes its result.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid", arbitrary_types_allowed=True)
+
+    kind: Literal["train", "eval"]
+    job_id: str
+    task: Task
+    domain: Domain
+    out_dir: Path
+    seed: int
+    program_source: str | None
+    program_kind: Literal["progress", "reward"]
+    reward: RewardSpec
+    training: TrainingSettings
+    until_steps: int = Field(ge=0)
+    checkpoint_every: int = Field(ge=0)
+    window: int = Field(ge=1)
+    tick_budget: int = Field(gt=0)
+    memoize: bool
+    guarded: bool
+    call_timeout_s: float = Field(gt=0)
+    worker_memory_mb: int = Field(gt=0)
+    eval_seeds: tuple[int, ...] = ()
+    eval_episodes: int = Field(ge=1)
+    deterministic: bool
+    eval_file: str = "eval.json"
+
+    def until(self, steps: int) -> JobSpec:
+        """This job, training until ``steps`` env steps in total.
+
+        Args:
+            steps: The new ``until_steps``.
+
+        Returns:
+            A copy (its checkpoint interval stays as it was).
+        """
+        return self.model_copy(update={"until_steps": int(steps)})
+
+    def evaluation(
+        self, seeds: Iterable[int], *, episodes: int | None = None, eval_file: str | None = None
+    ) -> JobSpec:
+        """The evaluation of this job's policy on ``seeds``.
+
+        Args:
+            seeds: Fresh evaluation seeds.
+            episodes: Episodes per seed (default: this spec's).
+            eval_file: Where in ``out_dir`` to write the result (default: this spec's).
+
+        Returns:
+            A copy of kind ``"eval"``.
+        """
+        update: dict[str, Any] = {"kind": "eval", "eval_seeds": tuple(int(s) for s in seeds)}
+        if episodes is not None:
+            update["eval_episodes"] = int(episodes)
+        if eval_file is not None:
+            update["eval_file"] = eval_file
+        return self.model_copy(update=update)
+
+
+def training_settings(config: RunConfig, task: Task) -> TrainingSettings:
     """The training settings of a run's jobs: the task's defaults under the user's.
 
     Args:
@@ -34,22 +185,21 @@ def training_settings(config: RunConfig, task: Task) -> dict[str, Any]:
         task: The task.
 
     Returns:
-        ``algo``, ``policy``, ``steps``, ``n_envs``, ``hyperparams``, ``device`` and
-        ``torch_threads``.
+        The settings.
     """
     d = task.training
     t = config.training
     hyper = dict(d.hyperparams)
     hyper.update(t.hyperparams)
-    return {
-        "algo": t.algo or d.algo,
-        "policy": d.policy,
-        "steps": t.steps or d.total_steps,
-        "n_envs": t.n_envs or d.n_envs,
-        "hyperparams": hyper,
-        "device": t.device,
-        "torch_threads": t.torch_threads,
-    }
+    return TrainingSettings(
+        algo=t.algo or d.algo,
+        policy=d.policy,
+        steps=t.steps or d.total_steps,
+        n_envs=t.n_envs or d.n_envs,
+        hyperparams=hyper,
+        device=t.device,
+        torch_threads=t.torch_threads,
+    )
 
 
 def run_reward(config: RunConfig, task: Task) -> RewardConfig:
@@ -65,7 +215,7 @@ def run_reward(config: RunConfig, task: Task) -> RewardConfig:
     return with_task_defaults(config.reward, task.training.reward)
 
 
-def reward_spec(config: RunConfig, task: Task, preset: str | None) -> dict[str, Any]:
+def reward_spec(config: RunConfig, task: Task, preset: str | None) -> RewardSpec:
     """The reward of a job: the run's own (``preset=None``), or a baseline preset as it is.
 
     Args:
@@ -74,7 +224,7 @@ def reward_spec(config: RunConfig, task: Task, preset: str | None) -> dict[str, 
         preset: A baseline's preset, or ``None`` for the run's own reward.
 
     Returns:
-        ``binning``, ``bonus``, their params, ``coef`` and ``uses_program``.
+        The resolved reward.
     """
     rc = (
         run_reward(config, task)
@@ -87,18 +237,18 @@ def reward_spec(config: RunConfig, task: Task, preset: str | None) -> dict[str, 
     coef = rc.coef if rc.coef is not None else task.training.lambda_bonus
     if bonus in ("dense-progress", "progress-delta", "llm-reward") and rc.coef is None:
         coef = 1.0
-    return {
-        "binning": binning,
-        "bonus": bonus,
-        "binning_params": rc.binning_params if preset is None else {},
-        "bonus_params": rc.bonus_params if preset is None else {},
-        "coef": coef,
-        "uses_program": uses_program,
-    }
+    return RewardSpec(
+        binning=binning,
+        bonus=bonus,
+        binning_params=dict(rc.binning_params) if preset is None else {},
+        bonus_params=dict(rc.bonus_params) if preset is None else {},
+        coef=coef,
+        uses_program=uses_program,
+    )
 
 
-def job_payload(
-    kind: str,
+def job_spec(
+    kind: Literal["train", "eval"],
     job_id: str,
     *,
     run: RunDir,
@@ -107,11 +257,11 @@ def job_payload(
     domain: Domain,
     seed: int,
     source: str | None,
-    program_kind: str,
-    reward: dict[str, Any],
+    program_kind: Literal["progress", "reward"],
+    reward: RewardSpec,
     until_steps: int,
-) -> dict[str, Any]:
-    """The payload of one training or evaluation job, as the job runner reads it.
+) -> JobSpec:
+    """The spec of one training or evaluation job, as the job runner reads it.
 
     Args:
         kind: ``"train"`` or ``"eval"``.
@@ -127,53 +277,43 @@ def job_payload(
         until_steps: Train until this many env steps.
 
     Returns:
-        The payload (a plain dict that pickles to a spawned worker).
+        The spec (it pickles to a spawned worker).
     """
     train = training_settings(config, task)
-    return {
-        "kind": kind,
-        "job_id": job_id,
-        "task": task,
-        "domain": domain,
-        "out_dir": str(run.job_dir(job_id)),
-        "seed": seed,
-        "program_source": source,
-        "program_kind": program_kind,
-        "binning": reward["binning"],
-        "bonus": reward["bonus"],
-        "binning_params": reward["binning_params"],
-        "bonus_params": reward["bonus_params"],
-        "coef": reward["coef"],
-        "algo": train["algo"],
-        "policy": train["policy"],
-        "n_envs": train["n_envs"],
-        "hyperparams": train["hyperparams"],
-        "device": train["device"],
-        "torch_threads": train["torch_threads"],
-        "until_steps": until_steps,
-        "checkpoint_every": max(until_steps // 10, train["n_envs"]),
-        "window": config.selection.window_episodes,
-        "tick_budget": config.program.tick_budget,
-        "memoize": config.program.memoize,
-        "guarded": config.program.guarded,
-        "call_timeout_s": config.program.call_timeout_s,
-        "worker_memory_mb": config.program.worker_memory_mb,
-        "eval_seeds": [],
-        "eval_episodes": config.eval.episodes,
-        "deterministic": config.eval.deterministic,
-    }
+    return JobSpec(
+        kind=kind,
+        job_id=job_id,
+        task=task,
+        domain=domain,
+        out_dir=run.job_dir(job_id),
+        seed=seed,
+        program_source=source,
+        program_kind=program_kind,
+        reward=reward,
+        training=train,
+        until_steps=until_steps,
+        checkpoint_every=max(until_steps // 10, train.n_envs),
+        window=config.selection.window_episodes,
+        tick_budget=config.program.tick_budget,
+        memoize=config.program.memoize,
+        guarded=config.program.guarded,
+        call_timeout_s=config.program.call_timeout_s,
+        worker_memory_mb=config.program.worker_memory_mb,
+        eval_episodes=config.eval.episodes,
+        deterministic=config.eval.deterministic,
+    )
 
 
-def job_done(payload: dict[str, Any]) -> bool:
+def job_done(job: JobSpec) -> bool:
     """Whether a job has nothing left to do: it failed, or trained to ``until_steps``.
 
     Args:
-        payload: The job's payload.
+        job: The job.
 
     Returns:
         ``True`` when its ``result.json`` says so.
     """
-    path = Path(payload["out_dir"]) / "result.json"
+    path = job.out_dir / "result.json"
     if not path.is_file():
         return False
     try:
@@ -182,19 +322,19 @@ def job_done(payload: dict[str, Any]) -> bool:
         return False
     if data.get("status") == "failed":
         return True
-    return int(data.get("env_steps", 0)) >= int(payload["until_steps"])
+    return int(data.get("env_steps", 0)) >= job.until_steps
 
 
-def job_result(payload: dict[str, Any]) -> dict[str, Any]:
+def job_result(job: JobSpec) -> dict[str, Any]:
     """The result a job wrote, or a failure when it wrote none.
 
     Args:
-        payload: The job's payload.
+        job: The job.
 
     Returns:
         Its ``result.json`` content.
     """
-    path = Path(payload["out_dir"]) / "result.json"
+    path = job.out_dir / "result.json"
     if path.is_file():
         return read_json(path)
     return {"status": "failed", "error": "no result written"}

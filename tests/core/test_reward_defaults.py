@@ -45,12 +45,12 @@ def test_params_of_another_strategy_do_not_leak():
 def test_minigrid_tasks_default_to_episodic_counts_and_global_is_one_option_away():
     task = get_task("minigrid/keycorridor-s3r3")
     spec = reward_spec(load_config(None, {"task": task.name}), task, None)
-    assert spec["bonus"] == "inverse-sqrt" and spec["bonus_params"] == {"scope": "episodic"}
+    assert spec.bonus == "inverse-sqrt" and spec.bonus_params == {"scope": "episodic"}
     assert "docs/benchmarks/learning/README.md" in task.training.reward.note
     paper = load_config(None, {"task": task.name, "reward.bonus_params.scope": "global"})
-    assert reward_spec(paper, task, None)["bonus_params"] == {"scope": "global"}
+    assert reward_spec(paper, task, None).bonus_params == {"scope": "global"}
     # baselines train with their presets as they are
-    assert reward_spec(load_config(None, {}), task, "simhash")["bonus_params"] == {}
+    assert reward_spec(load_config(None, {}), task, "simhash").bonus_params == {}
 
 
 def test_dry_run_shows_episodic_counts_and_set_switches_to_global():

@@ -53,8 +53,7 @@ N_ENVS = 4
 def _venv(program: Any, *, memoize: bool, batched: bool) -> RewardVecEnvWrapper:
     domain = registry.get_domain("minigrid")
     task = get_task("minigrid/doorkey-5x5")
-    payload = {"domain": domain, "task": task, "memoize": memoize}
-    make = job_env_factory(payload, program)
+    make = job_env_factory(domain, task, program, memoize=memoize)
     venv = VecMonitor(DummyVecEnv([make] * N_ENVS))
     venv.seed(7)
     binning, bonus = build_reward_stage(
