@@ -38,10 +38,10 @@ UNGUARDED_MAIN_MESSAGE = (
     "'if __name__ == \"__main__\":'"
 )
 
-P = TypeVar("P")
+Payload = TypeVar("Payload")
 """A job's payload: whatever the job function takes (it must pickle)."""
 
-JobFn = Callable[[P], dict[str, Any]]
+JobFn = Callable[[Payload], dict[str, Any]]
 PollFn = Callable[[], None]
 
 
@@ -57,7 +57,7 @@ class Executor(Protocol):
     """Runs jobs; see module docstring."""
 
     def map(
-        self, fn: JobFn[P], payloads: Sequence[P], poll: PollFn | None = None
+        self, fn: JobFn[Payload], payloads: Sequence[Payload], poll: PollFn | None = None
     ) -> list[dict[str, Any]]:
         """Run ``fn`` on each payload; call ``poll`` about twice a second."""
         ...
@@ -101,7 +101,7 @@ class LocalExecutor:
         self.workers = workers or default_workers()
 
     def map(
-        self, fn: JobFn[P], payloads: Sequence[P], poll: PollFn | None = None
+        self, fn: JobFn[Payload], payloads: Sequence[Payload], poll: PollFn | None = None
     ) -> list[dict[str, Any]]:
         """Run the jobs; see :class:`Executor`."""
         if not payloads:
@@ -122,8 +122,8 @@ class LocalExecutor:
     def _loop(
         self,
         ctx: Any,
-        fn: JobFn[P],
-        payloads: Sequence[P],
+        fn: JobFn[Payload],
+        payloads: Sequence[Payload],
         results: list[dict[str, Any] | None],
         pending: list[int],
         running: dict[int, tuple[Any, Any]],
@@ -183,7 +183,7 @@ class RayExecutor:
         self.num_cpus = num_cpus
 
     def map(
-        self, fn: JobFn[P], payloads: Sequence[P], poll: PollFn | None = None
+        self, fn: JobFn[Payload], payloads: Sequence[Payload], poll: PollFn | None = None
     ) -> list[dict[str, Any]]:
         """Run the jobs; see :class:`Executor`."""
         ray = self._ray
