@@ -1,5 +1,6 @@
 """The house rules of pcframework/: no import cycle, no module above 700 lines, no
-private name imported from another pcframework module.
+private name imported from another pcframework module; and no plugin package that
+runs generated source (``exec``, ``eval``, ``compile``).
 
 Imports are read from the source (``ast``), function-level ones included, so a lazy
 import cannot hide a cycle; imports under ``if TYPE_CHECKING:`` never run and are
@@ -145,3 +146,32 @@ def test_the_private_import_rule_sees_absolute_and_relative_imports(tmp_path: Pa
         "pcframework.program.mod:2: from pcframework.pipeline import _payload",
         "pcframework.program.mod:3: from pcframework.program.check import _policy",
     ]
+
+
+PLUGINS = PACKAGE.parent / "plugins"
+_SOURCE_RUNNERS = {"exec", "eval", "compile"}
+
+
+def _source_runner_calls(path: Path) -> list[str]:
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    return [
+        f"{path.name}:{node.lineno} {node.func.id}()"
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Call)
+        and isinstance(node.func, ast.Name)
+        and node.func.id in _SOURCE_RUNNERS
+    ]
+
+
+def test_no_plugin_package_runs_generated_source() -> None:
+    packages = sorted(PLUGINS.glob("*/pcf_*"))
+    assert packages, "no plugin packages found"
+    modules = [path for pkg in packages for path in pkg.rglob("*.py")]
+    found = [call for path in modules for call in _source_runner_calls(path)]
+    assert found == []
+
+
+def test_the_source_runner_rule_sees_exec_eval_and_compile(tmp_path: Path) -> None:
+    module = tmp_path / "m.py"
+    module.write_text("exec('x = 1')\nf = eval('lambda: 0')\nc = compile('1', 'f', 'eval')\n")
+    assert _source_runner_calls(module) == ["m.py:1 exec()", "m.py:2 eval()", "m.py:3 compile()"]

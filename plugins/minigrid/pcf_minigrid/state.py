@@ -10,8 +10,8 @@ bound to one env.
 
 from __future__ import annotations
 
-import functools
 import itertools
+import operator
 import weakref
 import zlib
 from collections.abc import Callable
@@ -160,31 +160,27 @@ def _signature_reader(things: list[Any]) -> Callable[[], tuple[Any, ...]]:
     That is the type, color and content (by identity) of every non-wall object,
     the open and locked state of those that have one, and the type and color of
     what a box (or any object that held something when the layout was built)
-    contains. The reads are compiled into one expression: this check runs on
-    every step of a memoized program, and one flat tuple is several times
-    cheaper than a tuple per object.
+    contains. Objects with the same attributes share one ``operator.attrgetter``,
+    mapped over them (this check runs on every step of a memoized program).
     """
-    parts = []
-    for i, obj in enumerate(things):
-        o = f"o{i}"
-        parts += [f"{o}.type", f"{o}.color", f"{o}.contains"]
-        parts += [f"{o}.{n}" for n in ("is_open", "is_locked") if hasattr(obj, n)]
+    groups: dict[tuple[str, ...], list[Any]] = {}
+    holders = []
+    for obj in things:
+        names = ("type", "color", "contains")
+        names += tuple(n for n in ("is_open", "is_locked") if hasattr(obj, n))
+        groups.setdefault(names, []).append(obj)
         if obj.contains is not None or obj.type == "box":
-            parts.append(
-                f"(None if {o}.contains is None else ({o}.contains.type, {o}.contains.color))"
-            )
-    args = ", ".join(f"o{i}" for i in range(len(things)))
-    # only fixed attribute names and generated argument names go into the source
-    source = f"def bind({args}):\n    return lambda: ({', '.join(parts)}{',' if parts else ''})\n"
-    return _compiled_binder(source)(*things)
+            holders.append(obj)
+    readers = [(operator.attrgetter(*names), objs) for names, objs in groups.items()]
+    inner = operator.attrgetter("type", "color")
 
+    def read_signature() -> tuple[Any, ...]:
+        own = [tuple(map(get, objs)) for get, objs in readers]
+        if holders:  # what each holds, by type and color
+            own.append(tuple([None if o.contains is None else inner(o.contains) for o in holders]))
+        return tuple(own)
 
-@functools.lru_cache(maxsize=256)
-def _compiled_binder(source: str) -> Callable[..., Callable[[], tuple[Any, ...]]]:
-    """The ``bind`` function of generated ``source`` (layouts of one kind share it)."""
-    scope: dict[str, Any] = {}
-    exec(compile(source, "<pcf_minigrid layout signature>", "exec"), scope)
-    return scope["bind"]
+    return read_signature
 
 
 _LAYOUTS: weakref.WeakKeyDictionary[Any, _Layout] = weakref.WeakKeyDictionary()
@@ -228,20 +224,16 @@ def _layout(base: Any) -> _Layout:
     return lay
 
 
-# Whether ``lay`` still describes ``grid``: the same grid object, the same object in every
-# cell (WorldObj has no __eq__: the list comparison is one of identities) and the same
-# signature. One expression for _unchanged and for the code fingerprinter() generates.
-_UNCHANGED_SOURCE = (
-    "lay.grid is grid and grid.grid == lay.cells_list and lay.read_signature() == lay.signature"
-)
-_unchanged_grid: Callable[[_Layout, Any], bool] = eval(
-    compile(f"lambda lay, grid: {_UNCHANGED_SOURCE}", "<pcf_minigrid layout check>", "eval")
-)
-
-
 def _unchanged(lay: _Layout, base: Any) -> bool:
-    """Whether ``lay`` still describes the grid of ``base`` (see :func:`_layout`)."""
-    return _unchanged_grid(lay, base.grid)
+    """Whether ``lay`` still describes the grid of ``base`` (see :func:`_layout`).
+
+    That is the same grid object, the same object in every cell (``WorldObj`` has
+    no ``__eq__``: the list comparison is one of identities) and the same signature.
+    """
+    grid = base.grid
+    return (
+        lay.grid is grid and grid.grid == lay.cells_list and lay.read_signature() == lay.signature
+    )
 
 
 def _build_layout(grid: Any, cellsv: list[Any]) -> _Layout:
@@ -377,22 +369,19 @@ def snapshot(env: gym.Env) -> dict[str, Any]:
     }
 
 
-# The fingerprint of each non-layout field, as an expression over the base env: compiled
-# into functions for fingerprint() and inlined into the code fingerprinter() generates.
-# Every layout field's fingerprint is the cached layout's token.
-_FIELD_SOURCES: dict[str, str] = {
-    # equal raw positions give equal int positions in the snapshot
-    "agent_pos": "(base.agent_pos[0], base.agent_pos[1])",
-    "agent_dir": "base.agent_dir",
-    "front_pos": "((base.agent_pos[0], base.agent_pos[1]), base.agent_dir)",
-    "carrying": "(None if base.carrying is None else (base.carrying.type, base.carrying.color))",
-    "step_count": "base.step_count",
-    "max_steps": "base.max_steps",
-    "mission": "base.mission",
-}
+# The fingerprint of each non-layout field, a function of the base env. Every layout
+# field's fingerprint is the cached layout's token.
 _FIELD_FINGERPRINTS: dict[str, Callable[[Any], Any]] = {
-    name: eval(compile(f"lambda base: {src}", f"<fingerprint of {name}>", "eval"))
-    for name, src in _FIELD_SOURCES.items()
+    # equal raw positions give equal int positions in the snapshot
+    "agent_pos": lambda base: (base.agent_pos[0], base.agent_pos[1]),
+    "agent_dir": operator.attrgetter("agent_dir"),
+    "front_pos": lambda base: ((base.agent_pos[0], base.agent_pos[1]), base.agent_dir),
+    "carrying": lambda base: (
+        None if base.carrying is None else (base.carrying.type, base.carrying.color)
+    ),
+    "step_count": operator.attrgetter("step_count"),
+    "max_steps": operator.attrgetter("max_steps"),
+    "mission": operator.attrgetter("mission"),
 }
 _LAYOUT_FIELDS = ("objects", "grid_size", "cells", "cell_states", "layout_key")
 
@@ -421,8 +410,8 @@ def fingerprinter(env: gym.Env, fields: tuple[str, ...]) -> Callable[[], tuple[A
     """``fingerprint(env)`` of ``fields`` only, as a function of no arguments bound to ``env``.
 
     Each call returns ``tuple(fingerprint(env)[f] for f in fields)`` for the env's
-    state at that moment, computing only those fields, in one compiled expression
-    (it runs on every step of a memoized program). The layout check runs against
+    state at that moment, computing only those fields (it runs on every step of a
+    memoized program), in plain Python: no generated source. The layout check runs against
     the layout this function saw last, without the process-wide lookup, and once
     per call however many layout fields are asked for.
 
@@ -443,21 +432,14 @@ def fingerprinter(env: gym.Env, fields: tuple[str, ...]) -> Callable[[], tuple[A
         lay = seen[0] = _layout(base)
         return lay.token
 
-    # one generated function per field set, every read inlined; only fixed field
-    # expressions and generated names go into the source
-    items = ["t" if f in _LAYOUT_FIELDS else _FIELD_SOURCES[f] for f in fields]
-    lines = ["def bind(base, seen, refresh):", "    def fingerprints():"]
-    if "t" in items:  # one layout check per call, against the layout seen last
-        lines += [
-            "        lay = seen[0]",
-            "        grid = base.grid",
-            f"        if {_UNCHANGED_SOURCE}:",
-            "            t = lay.token",
-            "        else:",
-            "            t = refresh()",
-        ]
-    lines.append(f"        return ({', '.join(items)}{',' if items else ''})")
-    lines.append("    return fingerprints")
-    scope: dict[str, Any] = {}
-    exec(compile("\n".join(lines) + "\n", "<pcf_minigrid fingerprinter>", "exec"), scope)
-    return scope["bind"](base, seen, refresh)
+    getters = tuple(_FIELD_FINGERPRINTS.get(f) for f in fields)  # None: a layout field
+    has_layout = None in getters
+
+    def fingerprints() -> tuple[Any, ...]:
+        t = None
+        if has_layout:  # one layout check per call, against the layout seen last
+            lay = seen[0]
+            t = lay.token if _unchanged(lay, base) else refresh()
+        return tuple([t if get is None else get(base) for get in getters])
+
+    return fingerprints
