@@ -191,13 +191,20 @@ def _set_overrides(items: list[str]) -> dict[str, Any]:
 # -- discovery ----------------------------------------------------------------
 @app.command()
 def domains() -> None:
-    """List installed domains with versions and task counts."""
+    """List installed domains with versions and task counts.
+
+    A plugin that cannot be loaded (or a domain name two distributions register)
+    is one line on stderr each, after the domains that load, and the exit code is 2.
+    """
     from pcframework.registry import list_domains, plugin_errors
 
     for name, dom in list_domains().items():
         typer.echo(f"{name:<16} {dom.version:<10} {len(dom.tasks()):>3} tasks  {dom.description}")
-    for err in plugin_errors():
+    errors = plugin_errors()
+    for err in errors:
         _echo_err(str(err))
+    if errors:
+        raise typer.Exit(2)
 
 
 @app.command()

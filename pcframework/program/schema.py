@@ -118,12 +118,13 @@ class Declaration(BaseModel):
             "VARIABLES = [",
             '    {"name": "dist_to_goal", "direction": "decreasing", '
             '"description": "steps to the goal"},',
-            '    {"name": "has_key", "direction": "increasing", "range": [0, 1]},',
+            '    {"name": "stage_done", "direction": "increasing", "range": [0, 1], '
+            '"description": "share of the first stage completed"},',
             "]",
             "",
             "def progress(state):",
             "    ...",
-            "    return (dist_to_goal, has_key)",
+            "    return (dist_to_goal, stage_done)",
             "```",
         ]
         return "\n".join(lines)

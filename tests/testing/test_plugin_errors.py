@@ -258,3 +258,17 @@ def test_check_domain_flags_an_entry_point_name_unlike_the_domain_name(
     finally:
         sys.modules.pop("pcf_kit_misnamed", None)
         registry.reset()
+
+
+def test_pcf_domains_lists_the_good_domains_and_exits_2_on_a_name_clash(twins: Path):
+    from typer.testing import CliRunner
+
+    from pcframework.cli import app
+
+    result = CliRunner().invoke(app, ["domains"])
+    assert result.exit_code == 2
+    assert "minigrid" in result.stdout and "kittwin" not in result.stdout
+    assert result.stderr.strip().splitlines() == [
+        "pcf: error: domain 'kittwin' is registered by distributions 'pcf-kit-twin-a' and "
+        "'pcf-kit-twin-b'; neither is loaded: uninstall one, or rename its domain"
+    ]
