@@ -159,8 +159,10 @@ class ProgramMemo:
     ) -> tuple[float, ...] | PendingCall:
         """The memo's one lookup: the result on a hit, else the call still to make.
 
-        A hit returns the stored result (and every ``verify_every``-th hit is
-        recomputed now, see the module docstring). A miss returns a
+        A hit returns the stored result, except every ``verify_every``-th hit: that
+        check returns a :class:`PendingCall` like a miss, whose result is the fresh
+        one after it is compared with the stored one (see the module docstring), so a
+        guarded worker computes it while the other envs step. A miss returns a
         :class:`PendingCall` holding the snapshot; its ``finish(out)`` stores the
         program's output and returns it. :meth:`call_key` makes that call at once;
         a vectorized env makes the calls of all its envs in one batch
@@ -186,9 +188,14 @@ class ProgramMemo:
             self.hits += 1
             if self.verify_every:
                 self._until_verify -= 1
-                if self._until_verify <= 0:
+                if self._until_verify <= 0:  # the check is a call like a miss's
                     self._until_verify = self.verify_every
-                    return self._verify(found, state if state is not None else build_state())
+                    call = PendingCall(
+                        state if state is not None else build_state(),
+                        self.program,
+                        lambda _call, fresh: self._verified(found, fresh),
+                    )
+                    return call
             return found
         self.misses += 1
         call = PendingCall(state if state is not None else build_state(), self.program, self._store)
@@ -271,8 +278,8 @@ class ProgramMemo:
         progress.begin = begin  # type: ignore[attr-defined]
         return progress  # type: ignore[return-value]
 
-    def _verify(self, found: tuple[float, ...], state: Mapping[str, Any]) -> tuple[float, ...]:
-        fresh = self.program(state)
+    def _verified(self, found: tuple[float, ...], fresh: tuple[float, ...]) -> tuple[float, ...]:
+        """Compare a check's fresh result with the memoized one; a mismatch turns the memo off."""
         self.verified += 1
         if fresh != found:
             self.enabled = False
@@ -283,7 +290,7 @@ class ProgramMemo:
                 f"{list(self.reads or ())}; a helper reads fields it does not declare or is "
                 "not pure. Memoization is off for this program",
                 MemoMismatchWarning,
-                stacklevel=3,
+                stacklevel=2,
             )
         return fresh
 

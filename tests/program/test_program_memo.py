@@ -401,3 +401,41 @@ def test_a_batched_guarded_call_failing_on_a_partial_state_is_answered_from_the_
             assert complete_calls([of.bind(env).begin()]) == [(21.0,)]
     finally:
         guarded.close()
+
+
+def test_a_due_check_is_a_pending_call_like_a_miss_and_a_guarded_worker_takes_it_ahead():
+    from pcframework.program.memo import PendingCall, complete_calls
+    from pcframework.program.worker import GuardedProgram
+
+    source = (
+        'VARIABLES = [{"name": "x", "direction": "increasing"}]\n\n'
+        "def progress(state):\n    return (state['x'] * 2.0,)\n"
+    )
+    guarded = GuardedProgram(compile_program(source, {}), name="program c0")
+    try:
+        memo = ProgramMemo(guarded, frozenset({"x"}), verify_every=2, probe_calls=10**9)
+        state = {"x": 1.5}
+        miss = memo.begin(None, lambda: state)
+        assert type(miss) is PendingCall
+        complete_calls([miss])
+        assert memo.begin(None, lambda: state) == (3.0,)  # a hit, no check due
+        check = memo.begin(None, lambda: state)  # the second hit: a check is due
+        assert type(check) is PendingCall and memo.verified == 0
+        check.send()  # sent ahead, as a vectorized env's step does
+        assert check.ticket is not None and guarded.waits == 1
+        assert complete_calls([check]) == [(3.0,)]
+        assert memo.verified == 1 and memo.enabled and memo.hits == 2
+    finally:
+        guarded.close()
+
+
+def test_a_due_check_that_differs_turns_the_memo_off_with_one_warning():
+    from pcframework.program.memo import complete_calls
+
+    answers = iter([(1.0,), (2.0,)])
+    memo = ProgramMemo(lambda state: next(answers), frozenset({"x"}), verify_every=1)
+    complete_calls([memo.begin(None, lambda: {"x": 0})])  # stores (1.0,)
+    check = memo.begin(None, lambda: {"x": 0})
+    with pytest.warns(MemoMismatchWarning, match=r"memoized progress \(1.0,\) differed"):
+        assert complete_calls([check]) == [(2.0,)]  # the fresh result is the answer
+    assert not memo.enabled and "differed" in memo.reason and memo.verified == 1
