@@ -26,7 +26,11 @@ from pydantic import Field
 from pcframework import contract
 from pcframework.contract import P
 from pcframework.errors import RewardError
-from pcframework.reward.normalize import ProgressNormalizer, directions_and_targets
+from pcframework.reward.normalize import (
+    NormalizerFollowsTraining,
+    ProgressNormalizer,
+    directions_and_targets,
+)
 from pcframework.reward.strategy import Strategy, StrategyParams, variable_attr
 
 __all__ = [
@@ -151,7 +155,7 @@ class _ProgressBinningParams(StrategyParams):
 _PB = TypeVar("_PB", bound=_ProgressBinningParams)
 
 
-class _NormalizedBinning(Binning[_PB], Generic[_PB]):
+class _NormalizedBinning(NormalizerFollowsTraining, Binning[_PB], Generic[_PB]):
     """Shared part of the progress-based binnings: normalization and per-variable bins."""
 
     Params: ClassVar[type[StrategyParams]] = _ProgressBinningParams
@@ -178,17 +182,6 @@ class _NormalizedBinning(Binning[_PB], Generic[_PB]):
         self.bins = bin_counts(self.name, self.ranks, p.bins, p.stage_factor, p.bins_per_variable)
         self._bins_f = self.bins.astype(np.float64)
         self._bins_max = self.bins - 1
-
-    @property
-    def training(self) -> bool:  # type: ignore[override]
-        """Whether normalization statistics update."""
-        return self._training
-
-    @training.setter
-    def training(self, value: bool) -> None:
-        self._training = bool(value)
-        if hasattr(self, "normalizer"):
-            self.normalizer.training = self._training
 
     def discretize(self, u: np.ndarray) -> np.ndarray:
         """Per-variable bins ``min(floor(u * n_i), n_i - 1)`` of normalized progress."""

@@ -28,7 +28,11 @@ from pcframework import contract
 from pcframework.contract import P
 from pcframework.errors import RewardError
 from pcframework.reward.counts import CountTable, EpisodicCountTable, inverse_sqrt
-from pcframework.reward.normalize import ProgressNormalizer, directions_and_targets
+from pcframework.reward.normalize import (
+    NormalizerFollowsTraining,
+    ProgressNormalizer,
+    directions_and_targets,
+)
 from pcframework.reward.strategy import Strategy, StrategyParams, check_coef
 
 __all__ = [
@@ -219,7 +223,7 @@ class _NormalizedParams(StrategyParams):
 _PN = TypeVar("_PN", bound=_NormalizedParams)
 
 
-class _NormalizedBonus(Bonus[_PN], Generic[_PN]):
+class _NormalizedBonus(NormalizerFollowsTraining, Bonus[_PN], Generic[_PN]):
     """Shared part of bonuses that read normalized progress."""
 
     uses_progress: ClassVar[bool] = True
@@ -234,17 +238,6 @@ class _NormalizedBonus(Bonus[_PN], Generic[_PN]):
         directions, targets = directions_and_targets(variables, self.params.use_declared_range)
         self.normalizer = ProgressNormalizer(directions, n_envs, targets)
         self.normalizer.training = self.training
-
-    @property
-    def training(self) -> bool:  # type: ignore[override]
-        """Whether normalization statistics update."""
-        return self._training
-
-    @training.setter
-    def training(self, value: bool) -> None:
-        self._training = bool(value)
-        if hasattr(self, "normalizer"):
-            self.normalizer.training = self._training
 
     def _need(self, progress: np.ndarray | None) -> np.ndarray:
         if progress is None:

@@ -17,7 +17,12 @@ import numpy as np
 from pcframework.errors import RewardError
 from pcframework.reward.strategy import variable_attr
 
-__all__ = ["ProgressNormalizer", "check_finite_rows", "directions_and_targets"]
+__all__ = [
+    "NormalizerFollowsTraining",
+    "ProgressNormalizer",
+    "check_finite_rows",
+    "directions_and_targets",
+]
 
 #: Ranges narrower than this count as empty.
 TINY = 1e-12
@@ -190,3 +195,27 @@ def directions_and_targets(
         else:
             targets.append(None)
     return directions, targets
+
+
+class NormalizerFollowsTraining:
+    """A strategy's ``training`` flag that its ``normalizer`` (once built) follows.
+
+    Mixed into the strategies that normalize progress (before their strategy base,
+    so this property replaces the base's plain attribute): setting ``training``
+    to false freezes the normalizer's statistics with the strategy's own, as
+    evaluation needs.
+    """
+
+    _training: bool = True
+    normalizer: ProgressNormalizer
+
+    @property
+    def training(self) -> bool:
+        """Whether statistics update (the normalizer's included); false for evaluation."""
+        return self._training
+
+    @training.setter
+    def training(self, value: bool) -> None:
+        self._training = bool(value)
+        if "normalizer" in vars(self):
+            self.normalizer.training = self._training

@@ -57,7 +57,11 @@ from pydantic import Field
 
 from pcframework.errors import RewardError
 from pcframework.reward.binning import Binning, bin_counts, stage_ranks
-from pcframework.reward.normalize import ProgressNormalizer, directions_and_targets
+from pcframework.reward.normalize import (
+    NormalizerFollowsTraining,
+    ProgressNormalizer,
+    directions_and_targets,
+)
 from pcframework.reward.strategy import StrategyParams, variable_attr
 
 __all__ = ["MAX_CELLS", "RefiningBinning"]
@@ -101,7 +105,7 @@ class _RefiningParams(StrategyParams):
     )
 
 
-class RefiningBinning(Binning[_RefiningParams]):
+class RefiningBinning(NormalizerFollowsTraining, Binning[_RefiningParams]):
     """Adaptive cells: staged keys whose cells split into finer ones as their visits grow.
 
     See the module docstring for the rule. Memory: at most ``max_cells`` cells,
@@ -234,17 +238,6 @@ class RefiningBinning(Binning[_RefiningParams]):
         self._lo = grown(self._lo, np.inf)
         self._hi = grown(self._hi, -np.inf)
         self._capacity = cap
-
-    @property
-    def training(self) -> bool:  # type: ignore[override]
-        """Whether normalization statistics, visit counts and splits update."""
-        return self._training
-
-    @training.setter
-    def training(self, value: bool) -> None:
-        self._training = bool(value)
-        if hasattr(self, "normalizer"):
-            self.normalizer.training = self._training
 
     @property
     def key_space_size(self) -> int | None:
