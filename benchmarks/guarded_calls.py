@@ -20,26 +20,16 @@ Run::
 from __future__ import annotations
 
 import argparse
-import os
+import resource
 import time
 
 import numpy as np
 
 
-def _children_cpu() -> float:
-    """CPU seconds of this process's live children (the guarded workers), from /proc."""
-    me, tick, total = str(os.getpid()), os.sysconf("SC_CLK_TCK"), 0.0
-    for pid in os.listdir("/proc"):
-        if not pid.isdigit():
-            continue
-        try:
-            with open(f"/proc/{pid}/stat", encoding="ascii") as fh:
-                fields = fh.read().rsplit(")", 1)[1].split()
-        except (OSError, IndexError):
-            continue
-        if fields[1] == me:
-            total += (int(fields[11]) + int(fields[12])) / tick
-    return total
+def _reaped_children_cpu() -> float:
+    """CPU seconds of this process's children that have ended (a closed guard's worker)."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -89,14 +79,16 @@ def main(argv: list[str] | None = None) -> None:
         expected = [program(s) for s in states]
         row = [(time.process_time() - t0) / n * 1e6]
         for way in (batched, sent_ahead):
+            w0 = _reaped_children_cpu()
             guard = GuardedProgram(program)
             try:
                 guard(states[0])  # the worker is up
-                w0, t0 = _children_cpu(), time.process_time()
+                t0 = time.process_time()
                 got = way(guard)
-                row += [(time.process_time() - t0) / n * 1e6, (_children_cpu() - w0) / n * 1e6]
+                row.append((time.process_time() - t0) / n * 1e6)
             finally:
-                guard.close()
+                guard.close()  # reaps the worker, whose CPU time then counts as a child's
+            row.append((_reaped_children_cpu() - w0) / n * 1e6)
             if got != expected:
                 raise SystemExit(f"{way.__name__}: results differ from in-process calls")
         print(
