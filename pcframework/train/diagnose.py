@@ -164,6 +164,8 @@ def _variable(var: dict[str, Any], episodes: list[list[Any]], j: int) -> dict[st
 
 def _trace_part(job: Path) -> tuple[dict[str, Any], dict[str, str]]:
     trace = read_object(job / "progress_trace.json")
+    if trace is None:  # a job still training has its last checkpoint's
+        trace = read_object(job / "checkpoint" / "trace.json")
     if trace is None:
         reason = (
             "the job wrote no progress_trace.json (it trained without a progress program, "

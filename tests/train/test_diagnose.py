@@ -251,3 +251,17 @@ def test_untrusted_run_directory(tmp_path):
     np.savez(job / "reward_state.npz", **{"bonus/counts/keys": np.array([{"a": 1}], dtype=object)})
     d = diagnose(run, "c0")  # an object array would need pickle: refused, with the reason
     assert "not readable" in d["unavailable"]["count_table"]
+
+
+def test_a_job_still_training_is_diagnosed_from_its_checkpoint(tmp_path):
+    run = write_run(tmp_path, _trace(), METRICS, {"status": "ok", "env_steps": 4000})
+    job = run / "candidates" / "c0"
+    finished = diagnose(run, "c0")
+    # as a job in training has them: the trace and the count table only in checkpoint/
+    (job / "checkpoint").mkdir()
+    (job / "progress_trace.json").rename(job / "checkpoint" / "trace.json")
+    (job / "reward_state.npz").rename(job / "checkpoint" / "reward_state.npz")
+    training = diagnose(run, "c0")
+    assert training["variables"] == finished["variables"] and training["variables"]
+    assert training["stages"] == finished["stages"]
+    assert training["count_table"] == finished["count_table"] == {"distinct_keys": 3, "visits": 8}
