@@ -395,8 +395,8 @@ class GuardedProgram:
     (``RLIMIT_AS``, ``memory_mb`` above what it inherits), may not write files or
     start processes, and each call has a wall-clock limit (an alarm in the worker,
     and the parent's watchdog with ``SIGKILL`` behind it): no program code, C-level
-    work included, can hang or exhaust the training process. After a limit is broken the guard stays
-    failed and every later call raises the same error.
+    work included, can hang or exhaust the training process. After a limit is
+    broken the guard stays failed and every later call raises the same error.
 
     Every attribute other than the call comes from the wrapped program
     (``variables``, ``source``, ``entry``, ...), so the memo and the reward stage use
