@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
 
     import pcframework as pcf
-    from pcframework.program.worker import GuardedProgram
+    from pcframework.program.guarded import GuardedProgram
     from pcframework.registry import domain_of
 
     task = pcf.get_task("mujoco/fetch-push")

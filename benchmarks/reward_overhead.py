@@ -38,7 +38,7 @@ Configurations:
 - ``wrapper+memo:<reply>``: the same program memoized on the state fields it reads
   (``pcframework.program.memo``), with the domain's fingerprint, misses in process.
 - ``wrapper+guarded:<reply>``: as ``pcf run`` calls it: memoized, and every miss in the
-  job's guarded worker process (``pcframework.program.worker.GuardedProgram``), each
+  job's guarded worker process (``pcframework.program.guarded.GuardedProgram``), each
   call sent as its env steps and the replies collected after the last env's step.
 - ``wrapper+guarded-batch:<reply>``: the same with nothing sent ahead: the misses of a
   vectorized step go to the worker in one request after the last env's step, and the
@@ -145,7 +145,7 @@ STAND_IN_VARIABLES = [
 
 def _batch_only_guard(program: Any) -> Any:
     """A guarded worker that takes no call ahead: one request per vectorized step."""
-    from pcframework.program.worker import GuardedProgram
+    from pcframework.program.guarded import GuardedProgram
 
     class BatchOnlyGuard(GuardedProgram):
         submit = None  # PendingCall.send() then leaves the call for the batched request
@@ -165,7 +165,7 @@ def minigrid_suite(reply_names: list[str]) -> Suite:
     try:
         import pcframework as pcf
         from pcframework.jobs import ProgressOf
-        from pcframework.program.worker import GuardedProgram
+        from pcframework.program.guarded import GuardedProgram
         from pcframework.registry import domain_of
 
         task = pcf.get_task("minigrid/doorkey-8x8")
@@ -581,7 +581,7 @@ def fetch_suite(reply: str) -> Suite | None:
         return None
 
     from pcframework.jobs import ProgressOf
-    from pcframework.program.worker import GuardedProgram
+    from pcframework.program.guarded import GuardedProgram
 
     variables = list(program.variables)
     return Suite(

@@ -179,7 +179,7 @@ def _compile(job: JobSpec) -> Any:
     )
     if not job.guarded:
         return program
-    from pcframework.program.worker import GuardedProgram
+    from pcframework.program.guarded import GuardedProgram
 
     # forked now, before the job builds envs and its learner (no threads to inherit)
     return GuardedProgram(

@@ -340,7 +340,7 @@ class PendingCall:
     def send(self) -> None:
         """Start the call now where the program computes apart (the guarded worker).
 
-        A program with ``submit(state)`` (:class:`~pcframework.program.worker.GuardedProgram`)
+        A program with ``submit(state)`` (:class:`~pcframework.program.guarded.GuardedProgram`)
         gets the state at once and computes while the caller goes on; the result is
         read by :func:`complete_calls`. For any other program this does nothing.
         """
@@ -380,7 +380,7 @@ def complete_calls(calls: Sequence[PendingCall]) -> list[tuple[float, ...]]:
     """Make the pending calls, in one batch per program where the program takes batches.
 
     A program with ``call_many(states)`` and ``collect(tickets)`` (the job's
-    :class:`~pcframework.program.worker.GuardedProgram`) has the results of calls
+    :class:`~pcframework.program.guarded.GuardedProgram`) has the results of calls
     already sent (:meth:`PendingCall.send`) collected and the others made in one
     round trip to its worker; any other program is called once per call. Calls
     already complete are skipped. A program error of a call goes to that call's

@@ -22,7 +22,8 @@ Layers (see ``docs/security.md``), each in its own module:
    sorted order (:mod:`~pcframework.program.ordered`), never in hash order.
 
 Limits the program cannot evade (a worker process with wall-clock and memory
-limits) live in :mod:`pcframework.program.worker`, which imports this module.
+limits) live in :mod:`pcframework.program.worker` and :mod:`pcframework.program.guarded`,
+which import this module.
 """
 
 from __future__ import annotations

@@ -7,81 +7,36 @@ parent raises :class:`~pcframework.errors.ProgramCrashed` for that program;
 the caller goes on with its other candidates. Program errors raised in the
 worker come back as the same class with the same message and line.
 
-Results travel as JSON or packed float64 over a pipe, never as pickles, so even
-a corrupted worker cannot make the parent run code. A job's
-:class:`GuardedProgram` takes calls ahead (:meth:`GuardedProgram.submit`) and
-hands their results back later (:meth:`GuardedProgram.collect`), so the worker
-computes while the job steps its other envs.
+Results travel as JSON over a pipe, never as pickles, so even a corrupted
+worker cannot make the parent run code. The persistent worker of a training
+job is :class:`pcframework.program.guarded.GuardedProgram`.
 """
 
 from __future__ import annotations
 
-import array
-import collections
 import json
-import math
 import os
-import pickle
 import select
 import signal
-import struct
 import time
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
-from pcframework import errors
 from pcframework.errors import ProgramCrashed, ProgramError
+from pcframework.program.child import (
+    ERROR_CLASSES,
+    MAX_REPLY,
+    call_reply,
+    describe_status,
+    limit_child,
+    parse_results,
+    write_all,
+)
 
 if TYPE_CHECKING:
     from pcframework.program.sandbox import Program
 
-__all__ = ["GuardedProgram", "run_isolated", "smoke_test"]
-
-_ERROR_CLASSES: dict[str, type[errors.PcfError]] = {
-    cls.__name__: cls
-    for cls in (
-        errors.ProgramError,
-        errors.ProgramRuntimeError,
-        errors.ProgramBudgetError,
-        errors.ProgramOutputError,
-        errors.ProgramCrashed,
-        errors.DomainError,
-    )
-}
-_MAX_REPLY = 4 * 1024 * 1024
-
-
-def _vm_bytes() -> int:
-    """Current virtual size of this process, from ``/proc``; 0 if unknown."""
-    try:
-        with open("/proc/self/status", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("VmSize:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    return 0
-
-
-def _limit_child(memory_mb: int, cpu_s: float | None) -> None:
-    import resource
-
-    extra = memory_mb * 1024 * 1024
-    limit = _vm_bytes() + extra
-    limits = [("RLIMIT_AS", limit), ("RLIMIT_FSIZE", 0), ("RLIMIT_NPROC", 0), ("RLIMIT_CORE", 0)]
-    if cpu_s is not None:  # a persistent worker has a wall-clock watchdog per call instead
-        limits.append(("RLIMIT_CPU", max(1, math.ceil(cpu_s))))
-    for name, value in limits:
-        res = getattr(resource, name, None)
-        if res is None:
-            continue
-        try:
-            _soft, hard = resource.getrlimit(res)
-            if hard != resource.RLIM_INFINITY:
-                value = min(value, hard)
-            resource.setrlimit(res, (value, hard))
-        except (ValueError, OSError):
-            pass
+__all__ = ["run_isolated", "smoke_test"]
 
 
 def _child(
@@ -93,33 +48,16 @@ def _child(
 
     if faulthandler.is_enabled():
         faulthandler.disable()
-    _limit_child(memory_mb, cpu_s)
+    limit_child(memory_mb, cpu_s)
     results = []
     for state in states:
-        reply = _call_reply(program, state, memory_mb)
+        reply = call_reply(program, state, memory_mb)
         if "ok" not in reply:
             break
         results.append(reply["ok"])
     else:
         reply = {"ok": results}
-    _write_all(fd, json.dumps(reply).encode("utf-8"))
-
-
-def _describe_status(status: int, memory_mb: int) -> str:
-    if os.WIFSIGNALED(status):
-        sig = os.WTERMSIG(status)
-        try:
-            name = signal.Signals(sig).name
-        except ValueError:
-            name = str(sig)
-        if sig == signal.SIGSEGV:
-            return "the program crashed the worker process (segmentation fault)"
-        if sig in (signal.SIGXCPU,):
-            return "the program ran past the worker's CPU-time limit"
-        if sig == signal.SIGKILL:
-            return f"the worker was killed (memory limit {memory_mb} MB or hang)"
-        return f"the worker process died with signal {name}"
-    return f"the worker process exited with status {os.WEXITSTATUS(status)} without a result"
+    write_all(fd, json.dumps(reply).encode("utf-8"))
 
 
 def run_isolated(
@@ -178,12 +116,12 @@ def run_isolated(
                 break
             chunks.append(chunk)
             size += len(chunk)
-            if size > _MAX_REPLY:
+            if size > MAX_REPLY:
                 timed_out = False
                 break
     finally:
         os.close(read_fd)
-    if timed_out or size > _MAX_REPLY:
+    if timed_out or size > MAX_REPLY:
         try:
             os.kill(pid, signal.SIGKILL)
         except ProcessLookupError:
@@ -191,36 +129,23 @@ def run_isolated(
     _, status = os.waitpid(pid, 0)
     if timed_out:
         raise ProgramCrashed(f"the program did not finish within {timeout_s:g} s (hang)")
-    if size > _MAX_REPLY:
+    if size > MAX_REPLY:
         raise ProgramCrashed("the worker sent an oversized reply")
     try:
         reply = json.loads(b"".join(chunks).decode("utf-8")) if chunks else None
     except (ValueError, UnicodeDecodeError):
         reply = None
     if not isinstance(reply, dict):
-        raise ProgramCrashed(_describe_status(status, memory_mb))
+        raise ProgramCrashed(describe_status(status, memory_mb))
     if "ok" in reply:
-        return _parse_results(reply["ok"], len(states))
-    cls = _ERROR_CLASSES.get(str(reply.get("error")), ProgramCrashed)
+        return parse_results(reply["ok"], len(states))
+    cls = ERROR_CLASSES.get(str(reply.get("error")), ProgramCrashed)
     message = str(reply.get("message", ""))[:300]
     line = reply.get("line")
     line = line if type(line) is int else None
     if issubclass(cls, ProgramError):
         raise cls(message, line)
     raise cls(message)
-
-
-def _parse_results(data: Any, count: int) -> list[tuple[float, ...]]:
-    if not isinstance(data, list) or len(data) != count:
-        raise ProgramCrashed("the worker sent a malformed reply")
-    out = []
-    for row in data:
-        if not isinstance(row, list) or not all(type(v) is float for v in row):
-            raise ProgramCrashed("the worker sent a malformed reply")
-        if not all(math.isfinite(v) for v in row):
-            raise ProgramCrashed("the worker sent a malformed reply")
-        out.append(tuple(row))
-    return out
 
 
 def smoke_test(
@@ -252,434 +177,3 @@ def smoke_test(
     results = run_isolated(program, states, timeout_s=timeout_s, memory_mb=memory_mb)
     program.smoke_tested = True
     return results
-
-
-# -- the persistent guarded worker of a training or evaluation job -------------
-_STATE_GLOBALS = {
-    ("numpy", "ndarray"),
-    ("numpy", "dtype"),
-    ("numpy.core.multiarray", "_reconstruct"),
-    ("numpy.core.multiarray", "scalar"),
-    ("numpy._core.multiarray", "_reconstruct"),
-    ("numpy._core.multiarray", "scalar"),
-    ("numpy.core.numeric", "_frombuffer"),
-    ("numpy._core.numeric", "_frombuffer"),
-}
-
-
-class _StateUnpickler(pickle.Unpickler):
-    """Reads the parent's own snapshots: plain containers, numpy arrays and scalars only."""
-
-    def find_class(self, module: str, name: str) -> Any:
-        if (module, name) in _STATE_GLOBALS or (
-            module in ("numpy", "numpy.dtypes") and name.endswith("DType")
-        ):
-            return super().find_class(module, name)
-        raise pickle.UnpicklingError(f"a state may not hold {module}.{name}")
-
-
-def _read_exact(fd: int, n: int) -> bytes:
-    chunks, left = [], n
-    while left:
-        chunk = os.read(fd, min(left, 1 << 20))
-        if not chunk:
-            return b""
-        chunks.append(chunk)
-        left -= len(chunk)
-    return b"".join(chunks)
-
-
-def _write_all(fd: int, data: bytes) -> None:
-    view = memoryview(data)
-    while view:
-        view = view[os.write(fd, view) :]
-
-
-def _call_reply(program: Program, state: Any, memory_mb: int) -> dict[str, Any]:
-    """One call in the worker, as the JSON reply the parent reads."""
-    out_of_memory = {
-        "error": "ProgramCrashed",
-        "message": f"ran out of memory (limit {memory_mb} MB)",
-    }
-    try:
-        return {"ok": list(program.call_in_process(state))}
-    except MemoryError:
-        return out_of_memory
-    except errors.PcfError as exc:
-        if getattr(exc, "out_of_memory", False):
-            return out_of_memory
-        return {
-            "error": type(exc).__name__,
-            "message": getattr(exc, "message", str(exc)),
-            "line": getattr(exc, "line", None),
-        }
-
-
-def _serve(program: Program, requests: int, replies: int, memory_mb: int, timeout_s: float) -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    # each call runs under its own wall-clock alarm: SIGALRM's default action ends the
-    # worker even inside a C call, and the parent reports the broken limit
-    signal.signal(signal.SIGALRM, signal.SIG_DFL)
-    import faulthandler
-    import io
-
-    if faulthandler.is_enabled():
-        faulthandler.disable()
-    _limit_child(memory_mb, None)
-    while True:
-        header = _read_exact(requests, 4)
-        if not header:  # the job closed the pipe or died: nothing more to do
-            return
-        data = _read_exact(requests, int.from_bytes(header, "little"))
-        try:
-            states = _StateUnpickler(io.BytesIO(data)).load()
-            if type(states) is not list:
-                raise TypeError("a request is a list of states")
-        except Exception as exc:  # noqa: BLE001 - reported to the parent as a domain error
-            reply: Any = {"error": "DomainError", "message": f"bad state: {exc}"}
-        else:
-            reply = []
-            for state in states:
-                signal.setitimer(signal.ITIMER_REAL, timeout_s)  # replaces the last call's
-                reply.append(_call_reply(program, state, memory_mb))
-            signal.setitimer(signal.ITIMER_REAL, 0)
-        out = _encode_reply(reply)
-        _write_all(replies, len(out).to_bytes(4, "little") + out)
-
-
-# A reply is b"F" + count, width (uint32) + count x width float64 when every call of the
-# request returned the same number of values (the common case: no JSON to write or parse),
-# else b"J" + the JSON of the per-call dicts (or of the request's one error dict).
-_FLOATS, _JSON = b"F", b"J"
-
-
-def _encode_reply(reply: Any) -> bytes:
-    if type(reply) is list and reply and all("ok" in item for item in reply):
-        rows = [item["ok"] for item in reply]
-        width = len(rows[0])
-        if all(len(row) == width for row in rows):
-            flat = [v for row in rows for v in row]
-            return _FLOATS + struct.pack(f"<II{len(flat)}d", len(rows), width, *flat)
-    return _JSON + json.dumps(reply).encode("utf-8")
-
-
-def _decode_reply(body: bytes) -> Any:
-    """The parent's reading of a reply: per-call dicts, or the request's error dict."""
-    if body[:1] == _FLOATS and len(body) >= 9:
-        count, width = struct.unpack_from("<II", body, 1)
-        if len(body) != 9 + 8 * count * width:
-            return None
-        flat = array.array("d")
-        flat.frombytes(body[9:])
-        values = flat.tolist()
-        return [{"ok": values[i * width : (i + 1) * width]} for i in range(count)]
-    if body[:1] == _JSON:
-        try:
-            reply = json.loads(body[1:].decode("utf-8"))
-        except (ValueError, UnicodeDecodeError):
-            return None
-        return reply if isinstance(reply, (dict, list)) else None
-    return None
-
-
-class GuardedProgram:
-    """A program whose every call runs in one persistent, limited worker process.
-
-    The worker is forked once, when the guard is made (before the job builds its
-    envs and its learner), keeps the compiled program, and answers requests in the
-    order they come: the parent sends states (its own snapshots, pickled; the worker
-    unpickles only containers, numpy arrays and scalars) and reads the validated
-    results back as packed floats or JSON, never as a pickle. A request is one call
-    sent ahead (:meth:`submit`, read later with :meth:`collect`) or a batch
-    (:meth:`call_many`). The worker runs under an address-space limit
-    (``RLIMIT_AS``, ``memory_mb`` above what it inherits), may not write files or
-    start processes, and each call has a wall-clock limit (an alarm in the worker,
-    and the parent's watchdog with ``SIGKILL`` behind it): no program code, C-level
-    work included, can hang or exhaust the training process. After a limit is
-    broken the guard stays failed and every later call raises the same error.
-
-    Every attribute other than the call comes from the wrapped program
-    (``variables``, ``source``, ``entry``, ...), so the memo and the reward stage use
-    it as they use a :class:`~pcframework.program.sandbox.Program`; memo hits never
-    reach the worker.
-
-    Args:
-        program: The compiled program.
-        name: How errors name the program (e.g. the candidate id).
-        call_timeout_s: Wall-clock limit of one call.
-        memory_mb: Address space the worker may add to what it inherits.
-    """
-
-    def __init__(
-        self,
-        program: Program,
-        *,
-        name: str = "the program",
-        call_timeout_s: float = 2.0,
-        memory_mb: int = 1024,
-    ) -> None:
-        self.program = program
-        self.name = name
-        self.call_timeout_s = float(call_timeout_s)
-        self.memory_mb = int(memory_mb)
-        self.calls = 0
-        self.requests = 0  # requests sent to the worker (a batch of calls is one)
-        self.waits = 0  # collections that waited for the worker (a batch's is one)
-        self._failed: errors.PcfError | None = None
-        self._in_flight: collections.deque[int] = collections.deque()  # first call of each
-        self._counts: dict[int, int] = {}  # calls per request, by its first call
-        self._answered: dict[int, Any] = {}  # decoded replies not yet collected
-        self._reply_buf = bytearray()
-        req_read, self._requests = os.pipe()
-        self._replies, rep_write = os.pipe()
-        pid = os.fork()
-        if pid == 0:  # pragma: no cover - runs in the child
-            code = 0
-            try:
-                # keep only the two pipe ends: no other file, socket or worker pipe of the job
-                low, high = sorted((req_read, rep_write))
-                os.closerange(3, low)
-                os.closerange(low + 1, high)
-                os.closerange(high + 1, 1 << 20)
-                _serve(program, req_read, rep_write, self.memory_mb, self.call_timeout_s)
-            except BaseException:  # noqa: BLE001 - the child must never return into the caller
-                code = 3
-            finally:
-                os._exit(code)
-        os.close(req_read)
-        os.close(rep_write)
-        os.set_blocking(self._requests, False)  # a full pipe must not stop us reading replies
-        self._pid: int | None = pid
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.program, name)
-
-    def __call__(self, state: Mapping[str, Any]) -> tuple[float, ...]:
-        """Run the program on ``state`` in the worker, within the limits.
-
-        Raises:
-            ProgramCrashed: The call broke the wall-clock or memory limit, or the
-                worker died; the message names the program, the call and the limit.
-            ProgramRuntimeError, ProgramBudgetError, ProgramOutputError, DomainError:
-                As the program raises them in process.
-        """
-        out = self.call_many([state])[0]
-        if isinstance(out, BaseException):
-            raise out
-        return out
-
-    def call_many(
-        self, states: Sequence[Mapping[str, Any]]
-    ) -> list[tuple[float, ...] | errors.PcfError]:
-        """Run the program on each state in one round trip to the worker.
-
-        Each call has the wall-clock limit of one call (an alarm in the worker that
-        ends it, C-level work included); the parent's watchdog allows the whole
-        batch ``len(states)`` times that, plus one second.
-
-        Args:
-            states: The states, e.g. one per env of a vectorized step.
-
-        Returns:
-            Per state, in order, its validated output or the program error it raised
-            (:class:`~pcframework.errors.ProgramRuntimeError`,
-            :class:`~pcframework.errors.ProgramBudgetError`,
-            :class:`~pcframework.errors.ProgramOutputError` or
-            :class:`~pcframework.errors.DomainError`, as in process), for the caller
-            to raise or handle.
-
-        Raises:
-            ProgramCrashed: A call broke the wall-clock or memory limit, or the
-                worker died; the guard stays failed.
-        """
-        first = self._send(states)
-        self.waits += 1
-        return self._results(first)
-
-    def submit(self, state: Mapping[str, Any]) -> int:
-        """Send one call to the worker and return at once, without its result.
-
-        The worker computes while the caller goes on (a vectorized env steps its
-        next env); :meth:`collect` reads the result. Calls are answered in the order
-        they were sent, each under the limit of one call.
-
-        Args:
-            state: The state to call the program on.
-
-        Returns:
-            The call's number, for :meth:`collect`.
-
-        Raises:
-            ProgramCrashed: The guard has failed, or the worker died.
-        """
-        return self._send([state])
-
-    def collect(self, tickets: Sequence[int]) -> list[tuple[float, ...] | errors.PcfError]:
-        """The results of calls sent with :meth:`submit`, in the order of ``tickets``.
-
-        Returns:
-            As :meth:`call_many`, per ticket.
-
-        Raises:
-            ProgramCrashed: As :meth:`call_many`.
-        """
-        if any(ticket not in self._answered for ticket in tickets):
-            self.waits += 1
-        return [self._results(ticket)[0] for ticket in tickets]
-
-    # -- the request stream: requests go out in order and replies come back in order --
-    def _send(self, states: Sequence[Mapping[str, Any]]) -> int:
-        """Send one request of ``states``; return its first call's number."""
-        if self._failed is not None:
-            raise self._failed
-        first = self.calls + 1
-        self.calls += len(states)
-        try:
-            data = pickle.dumps(list(states), protocol=5)
-        except Exception as exc:  # noqa: BLE001 - any unpicklable object in the state
-            message = f"a state must hold plain data only: {exc}"
-            self._answered[first] = {"error": "DomainError", "message": message}
-            self._counts[first] = len(states)
-            return first
-        self.requests += 1
-        self._counts[first] = len(states)
-        self._in_flight.append(first)
-        frame = memoryview(len(data).to_bytes(4, "little") + data)
-        deadline = None
-        while frame:
-            try:
-                frame = frame[os.write(self._requests, frame) :]
-                continue
-            except BlockingIOError:
-                pass
-            except OSError:  # the worker is gone
-                raise self._fail(self._died(self._calls_text(first))) from None
-            # the worker's input pipe is full: it may wait for us to read its replies
-            if deadline is None:
-                deadline = time.monotonic() + self._allowance(first)
-            self._wait_for_worker(deadline, first, writing=True)
-        return first
-
-    def _results(self, first: int) -> list[tuple[float, ...] | errors.PcfError]:
-        """Wait for the reply of the request that starts at call ``first`` and parse it."""
-        if self._failed is not None:
-            raise self._failed
-        if first not in self._answered:
-            deadline = time.monotonic() + self._allowance(first)
-            while first not in self._answered:
-                self._wait_for_worker(deadline, first, writing=False)
-        reply = self._answered.pop(first)
-        count = self._counts.pop(first)
-        calls = self._calls_text(first, count)
-        if isinstance(reply, dict):  # the request as a whole was refused
-            return [self._error(reply, calls)] * count
-        if not isinstance(reply, list) or len(reply) != count:
-            raise self._fail("the worker sent a malformed reply")
-        out: list[tuple[float, ...] | errors.PcfError] = []
-        for i, item in enumerate(reply):
-            if not isinstance(item, dict):
-                raise self._fail("the worker sent a malformed reply")
-            if "ok" in item:
-                out.append(_parse_results([item["ok"]], 1)[0])
-            else:
-                out.append(self._error(item, f"call {first + i}"))
-        return out
-
-    def _allowance(self, first: int) -> float:
-        """The watchdog's time for the calls in flight up to the request at ``first``."""
-        calls = 0
-        for start in self._in_flight:
-            calls += self._counts[start]
-            if start == first:
-                break
-        return self.call_timeout_s * max(calls, 1) + 1.0
-
-    def _wait_for_worker(self, deadline: float, first: int, *, writing: bool) -> None:
-        """Read what replies the worker has sent (waiting until ``deadline``)."""
-        first = self._in_flight[0] if self._in_flight else first  # the one the worker is on
-        left = deadline - time.monotonic()
-        if left <= 0:
-            self._kill()
-            raise self._fail(self._too_long(self._calls_text(first)))
-        wlist = [self._requests] if writing else []
-        ready, _, _ = select.select([self._replies], wlist, [], left)
-        if not ready:
-            return
-        chunk = os.read(self._replies, 1 << 16)  # several short replies at once
-        if not chunk:
-            raise self._fail(self._died(self._calls_text(first)))
-        buf = self._reply_buf
-        buf += chunk
-        while len(buf) >= 4:
-            size = int.from_bytes(buf[:4], "little")
-            if size > _MAX_REPLY:
-                self._kill()
-                raise self._fail("the worker sent an oversized reply")
-            if len(buf) < size + 4:
-                break
-            if not self._in_flight:
-                raise self._fail("the worker sent a malformed reply")
-            reply = _decode_reply(bytes(buf[4 : size + 4]))
-            del buf[: size + 4]
-            if reply is None:
-                raise self._fail("the worker sent a malformed reply")
-            self._answered[self._in_flight.popleft()] = reply
-
-    def _calls_text(self, first: int, count: int | None = None) -> str:
-        count = self._counts.get(first, 1) if count is None else count
-        return f"call {first}" if count == 1 else f"one of calls {first}-{first + count - 1}"
-
-    def _error(self, reply: dict[str, Any], calls: str) -> errors.PcfError:
-        """The error a reply reports; a broken limit fails the guard for good."""
-        cls = _ERROR_CLASSES.get(str(reply.get("error")), ProgramCrashed)
-        message = str(reply.get("message", ""))[:300]
-        line = reply.get("line")
-        line = line if type(line) is int else None
-        if cls is ProgramCrashed:
-            raise self._fail(f"{message} on {calls}")
-        if issubclass(cls, ProgramError):
-            return cls(message, line)
-        return cls(message)
-
-    def _too_long(self, calls: str) -> str:
-        return f"{calls} did not finish within the {self.call_timeout_s:g} s wall-clock limit"
-
-    def _died(self, calls: str) -> str:
-        status = self._kill()
-        if status is not None and os.WIFSIGNALED(status) and os.WTERMSIG(status) == signal.SIGALRM:
-            return self._too_long(calls)  # the worker's own per-call alarm
-        what = _describe_status(status, self.memory_mb) if status is not None else "worker gone"
-        return f"{what} on {calls}"
-
-    def _fail(self, what: str) -> ProgramCrashed:
-        self._failed = ProgramCrashed(f"{self.name}: {what}")
-        self.close()
-        return self._failed
-
-    def _kill(self) -> int | None:
-        """Stop the worker; return its wait status (``None`` when already reaped)."""
-        if self._pid is None:
-            return None
-        try:
-            os.kill(self._pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        _, status = os.waitpid(self._pid, 0)
-        self._pid = None
-        return status
-
-    def close(self) -> None:
-        """Stop the worker and close the pipes (idempotent)."""
-        self._kill()
-        for fd in (self._requests, self._replies):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
-        self._requests = self._replies = -1
-
-    def __del__(self) -> None:
-        try:
-            self.close()
-        except Exception:  # noqa: BLE001 - interpreter shutdown
-            pass

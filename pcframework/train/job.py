@@ -111,7 +111,7 @@ class JobSpec(BaseModel):
         tick_budget: Sandbox tick budget per program call.
         memoize: Memoize program calls on the fields the program reads.
         guarded: Run program calls in a guarded worker
-            (:class:`~pcframework.program.worker.GuardedProgram`).
+            (:class:`~pcframework.program.guarded.GuardedProgram`).
         call_timeout_s: Wall-clock limit of one guarded call.
         worker_memory_mb: Address space the guarded worker may add.
         eval_seeds: Fresh seeds an ``eval`` job evaluates on.

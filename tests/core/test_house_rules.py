@@ -88,12 +88,13 @@ def test_no_import_cycle_in_pcframework() -> None:
     assert _cycle(graph) is None, " -> ".join(_cycle(graph) or [])
 
 
-def test_the_worker_imports_the_sandbox_and_never_the_reverse() -> None:
+def test_the_workers_import_the_sandbox_and_never_the_reverse() -> None:
     modules = _modules()
     sandbox = _imports(
         "pcframework.program.sandbox", modules["pcframework.program.sandbox"], modules
     )
-    assert "pcframework.program.worker" not in sandbox
+    workers = {f"pcframework.program.{m}" for m in ("worker", "guarded", "child")}
+    assert workers <= set(modules) and not workers & sandbox
 
 
 def test_no_module_above_700_lines() -> None:

@@ -379,8 +379,8 @@ def test_a_program_failing_on_a_partial_state_is_answered_from_the_whole_one():
 def test_a_batched_guarded_call_failing_on_a_partial_state_is_answered_from_the_whole_one():
     """The same through ``begin()`` and one batch in the job's guarded worker."""
     from pcframework.jobs import ProgressOf
+    from pcframework.program.guarded import GuardedProgram
     from pcframework.program.memo import PendingCall, complete_calls
-    from pcframework.program.worker import GuardedProgram
 
     domain, lying = _partial_toy()
     source = (
@@ -404,8 +404,8 @@ def test_a_batched_guarded_call_failing_on_a_partial_state_is_answered_from_the_
 
 
 def test_a_due_check_is_a_pending_call_like_a_miss_and_a_guarded_worker_takes_it_ahead():
+    from pcframework.program.guarded import GuardedProgram
     from pcframework.program.memo import PendingCall, complete_calls
-    from pcframework.program.worker import GuardedProgram
 
     source = (
         'VARIABLES = [{"name": "x", "direction": "increasing"}]\n\n'

@@ -1,6 +1,6 @@
 """One batched program call per vectorized step (layer 7 at the cost of one round trip).
 
-With the job's :class:`~pcframework.program.worker.GuardedProgram`, every memo miss
+With the job's :class:`~pcframework.program.guarded.GuardedProgram`, every memo miss
 is a round trip to the worker. ``RewardVecEnvWrapper`` turns on
 ``ProgressInfoWrapper.batch_calls`` for the envs of a ``DummyVecEnv``: a step the
 memo cannot answer leaves a ``PendingCall`` in ``info`` whose call is already on its
@@ -25,8 +25,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 from pcframework.errors import ProgramCrashed, ProgramRuntimeError
 from pcframework.jobs import ProgressOf, job_env_factory
 from pcframework.program import compile_program
+from pcframework.program.guarded import GuardedProgram
 from pcframework.program.memo import PendingCall
-from pcframework.program.worker import GuardedProgram
 from pcframework.registry import get_task, registry
 from pcframework.reward import build_reward_stage
 from pcframework.reward.wrappers import (

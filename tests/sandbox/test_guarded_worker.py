@@ -20,7 +20,7 @@ import pytest
 
 from pcframework.errors import ProgramCrashed, ProgramRuntimeError
 from pcframework.program import compile_program
-from pcframework.program.worker import GuardedProgram
+from pcframework.program.guarded import GuardedProgram
 
 SOURCE = """
 VARIABLES = [
