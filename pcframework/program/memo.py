@@ -190,12 +190,11 @@ class ProgramMemo:
                 self._until_verify -= 1
                 if self._until_verify <= 0:  # the check is a call like a miss's
                     self._until_verify = self.verify_every
-                    call = PendingCall(
+                    return PendingCall(
                         state if state is not None else build_state(),
                         self.program,
                         lambda _call, fresh: self._verified(found, fresh),
                     )
-                    return call
             return found
         self.misses += 1
         call = PendingCall(state if state is not None else build_state(), self.program, self._store)
