@@ -246,8 +246,10 @@ class Clock:
         """Time every progress call and the vectorized wrapper's own code."""
         for env in self.envs:
             env._bound = self._timed(env.bound_progress(), "progress", 1.0)
-            if env._begin is not None:  # batched calls: the lookup here, the calls in the wrapper
-                env._begin = self._timed(env._begin, "progress", 1.0)
+            if env._begin is not None:
+                # batched calls: the lookup and the sending of a miss to the worker here,
+                # the collection of the replies in the vectorized wrapper
+                env._progress_now = self._timed(env._progress_now, "progress", 1.0)  # type: ignore[method-assign]
         if self.venv is not None:
             outer, inner = self.venv, self.venv.venv
             # the envs' time is not the wrapper's: the inner step is subtracted
@@ -258,7 +260,7 @@ class Clock:
         """Back to the untimed wrappers."""
         for env in self.envs:
             env._bound = getattr(env._bound, "untimed", env._bound)
-            env._begin = getattr(env._begin, "untimed", env._begin)
+            env.__dict__.pop("_progress_now", None)
         if self.venv is not None:
             self.venv.__dict__.pop("step_wait", None)
             self.venv.venv.__dict__.pop("step_wait", None)

@@ -63,3 +63,4 @@ def test_timed_wrappers_give_the_same_rewards_as_the_plain_ones(bench):
     assert clock.progress > 0 and clock.wrapper > 0
     assert (clock.progress, clock.wrapper) == seen  # stopped: the library wrappers again
     assert "_values" not in clock.envs[0].__dict__ and "step_wait" not in timed.__dict__
+    assert "_progress_now" not in clock.envs[0].__dict__
