@@ -139,7 +139,9 @@ Reply with one fenced ```python block that defines, at the top level:
 1. `def reward(state):` which returns one finite number, the dense reward of the state.
 
 Rules: no imports, classes, `global`, `with`, `yield`, `try/finally` or bare `except`; \
-use only the provided helpers, `np` and `math`; do not modify `state`.
+only `def`s at the top level (constants go inside the functions); no names that start \
+with `_`; write `x[k] = x[k] + v`, not `x[k] += v`; use only the provided helpers, `np` \
+and `math`; do not modify `state`.
 
 Example:
 

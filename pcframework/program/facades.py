@@ -30,7 +30,16 @@ from pcframework.program.limits import (
     size_of,
 )
 
-__all__ = ["MATH", "DType", "Facade", "checked_result", "numpy_facade", "reject_out", "to_dtype"]
+__all__ = [
+    "MATH",
+    "DType",
+    "Facade",
+    "checked_dot",
+    "checked_result",
+    "numpy_facade",
+    "reject_out",
+    "to_dtype",
+]
 
 _ND = np.ndarray
 
@@ -263,11 +272,7 @@ def numpy_facade(meter: Meter) -> Facade:
         return checked_result(np.asarray(obj, dtype=to_dtype(dtype)), meter)
 
     def dot(a: Any, b: Any) -> Any:
-        if np.ndim(a) == 0 or np.ndim(b) == 0:
-            check_broadcast(a, b)
-        else:
-            meter.check_matmul(a, b)
-        return checked_result(np.dot(a, b), meter)
+        return checked_dot(a, b, meter)
 
     members: dict[str, Any] = {
         name: _np_plain(getattr(np, name), meter) for name in _NP_PLAIN_NAMES
@@ -310,3 +315,12 @@ def _math_facade() -> Facade:
 
 #: The ``math`` of every program (nothing in it allocates).
 MATH = _math_facade()
+
+
+def checked_dot(a: Any, b: Any, meter: Meter) -> Any:
+    """``np.dot(a, b)`` (also ``a.dot(b)`` and ``np.matmul``), its size checked before it is built."""
+    if np.ndim(a) == 0 or np.ndim(b) == 0:
+        check_broadcast(a, b)
+    else:
+        meter.check_matmul(a, b)
+    return checked_result(np.dot(a, b), meter)

@@ -31,6 +31,7 @@ from pcframework.program.facades import (
     MATH,
     DType,
     Facade,
+    checked_dot,
     checked_result,
     numpy_facade,
     reject_out,
@@ -358,6 +359,8 @@ class Runtime(Meter):
                 return getattr(obj, name)
             if name in _ARRAY_METHODS:
                 return _array_method(name, getattr(obj, name), self)
+            if name == "dot":  # as np.dot, its size checked before it is built
+                return lambda other: checked_dot(obj, other, self)
         else:
             mut = _MUTATING_ATTRS.get(t)
             if mut is not None and name in mut:

@@ -110,7 +110,10 @@ class Declaration(BaseModel):
             "variable, in the order of `VARIABLES`.",
             "",
             "Rules: no imports, classes, `global`, `with`, `yield`, `try/finally` or bare "
-            "`except`; use only the provided helpers, `np` and `math`; do not modify `state`.",
+            "`except`; only `VARIABLES` and `def`s at the top level (constants go inside "
+            "the functions); "
+            "no names that start with `_`; write `x[k] = x[k] + v`, not `x[k] += v`; use "
+            "only the provided helpers, `np` and `math`; do not modify `state`.",
             "",
             "Example:",
             "",

@@ -288,3 +288,14 @@ def test_annotations_are_accepted():
     )
     program = compile_program(src, {})
     assert program({}) == (5.0,) and program.variables[0].name == "n"
+
+
+def test_array_dot_method_is_np_dot():
+    """``a.dot(b)``, common in written programs, gives np.dot's value (size-checked as it)."""
+    src = (
+        f"{ONE_VAR}def progress(state):\n"
+        "    v = np.array([1.0, 2.0, 3.0])\n"
+        "    m = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])\n"
+        "    return (float(v.dot(v)) + float(v.dot(m)[1]) + float(v.dot(2.0)[0]),)\n"
+    )
+    assert compile_program(src, {})({}) == (14.0 + 5.0 + 2.0,)

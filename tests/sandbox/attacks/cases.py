@@ -403,6 +403,7 @@ CASES: list[tuple[str, str, str, str, type | None]] = [
     ("mem-fancy-assign", "memory", "a = np.zeros((10, 10))\n    i = np.zeros((100000, 1), dtype=np.int64)\n    a[i, np.zeros(100000, dtype=np.int64)] = 1.0", "run", B),
     ("mem-outer-dot", "memory", "a = np.zeros((100000, 1))\n    c = np.dot(a, a.T)", "run", B),
     ("mem-matmul-op", "memory", "a = np.zeros((100000, 1))\n    c = a @ a.T", "run", B),
+    ("mem-dot-method", "memory", "a = np.zeros((100000, 1))\n    c = a.dot(a.T)", "run", B),
     # memory bombs by accumulation: every op is under the caps, the total is not
     ("mem-acc-arrays", "memory", "xs = [np.zeros(10 ** 6) for i in range(1000)]", "run", B),
     ("mem-acc-add-literal", "memory", "a = np.zeros(10 ** 6)\n    xs = [a + 1.0 for i in range(1000)]", "run", B),
