@@ -89,8 +89,8 @@ class TrainingSettings(BaseModel):
 class JobSpec(BaseModel):
     """One training or evaluation job, as the job runner (:mod:`pcframework.jobs`) reads it.
 
-    Build one with :func:`job_spec`; copy it with :meth:`until` or :meth:`evaluation`
-    (or ``model_copy(update=...)``). Frozen: assigning a field raises, and unknown
+    Build one with :func:`job_spec`; copy it with :meth:`until` or :meth:`evaluation`,
+    which validate the copy as a new spec. Frozen: assigning a field raises, and unknown
     fields are refused.
 
     Attributes:
@@ -154,7 +154,7 @@ class JobSpec(BaseModel):
         Returns:
             A copy (its checkpoint interval stays as it was).
         """
-        return self.model_copy(update={"until_steps": int(steps)})
+        return self._copy({"until_steps": int(steps)})
 
     def evaluation(
         self, seeds: Iterable[int], *, episodes: int | None = None, eval_file: str | None = None
@@ -174,7 +174,11 @@ class JobSpec(BaseModel):
             update["eval_episodes"] = int(episodes)
         if eval_file is not None:
             update["eval_file"] = eval_file
-        return self.model_copy(update=update)
+        return self._copy(update)
+
+    def _copy(self, update: dict[str, Any]) -> JobSpec:
+        """A copy with ``update`` applied, validated as a new spec is (``model_copy`` is not)."""
+        return type(self).model_validate({**dict(self), **update})
 
 
 def training_settings(config: RunConfig, task: Task) -> TrainingSettings:

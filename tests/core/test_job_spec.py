@@ -229,3 +229,13 @@ def test_pcf_run_pcf_train_and_pcf_eval_build_the_same_jobs(tmp_path, recorder, 
     assert cli_eval.eval_file == "reeval.json"
     unused_by_eval = ("seed", "until_steps", "checkpoint_every", "eval_file")
     assert _without(cli_eval, *unused_by_eval) == _without(run_eval, *unused_by_eval)
+
+
+def test_copies_are_validated_like_new_specs(tmp_path):
+    """until() and evaluation() refuse what the constructor refuses (model_copy would not)."""
+    spec = _spec(tmp_path)
+    with pytest.raises(ValidationError):
+        spec.until(-1)
+    with pytest.raises(ValidationError):
+        spec.evaluation([1], episodes=0)
+    assert spec.until(5).task is spec.task and spec.until(5).domain is spec.domain
