@@ -144,3 +144,36 @@ def test_a_round_whose_candidates_all_fail_their_checks_asks_again_with_the_erro
     assert by_id["c0"]["error"] and by_id["c0"]["error"][:40] in second
     assert [r["candidates"] for r in report["rounds"]] == [["c0"], ["r2c0"]]
     assert report["selected"]["id"] == "r2c0"
+
+
+def test_a_run_stopped_between_rounds_resumes_with_round_two(tmp_path, domain):
+    """The revision request fails; the resumed run asks again, keeps round one's training."""
+    from pcframework.errors import PcfError
+
+    with OpenAIServer([Reply.text(STUCK), Reply.fail(400, "scripted refusal")]) as server:
+        cfg = config(tmp_path, model="openai/gpt-4o-mini", api_base=server.url)
+        with pytest.raises(PcfError):
+            pcf.run(domain, cfg, log=lambda line: None)
+    [run] = [p for p in (tmp_path / "runs").rglob("state.json")]
+    run = run.parent
+    c0 = run / "candidates" / "c0"
+    steps_before = json.loads((c0 / "result.json").read_text())["env_steps"]
+    metrics_before = (c0 / "metrics.jsonl").read_text()
+    assert not (run / "report.json").exists()
+
+    with OpenAIServer([Reply.text(GOOD)]) as server:
+        cfg = config(tmp_path, model="openai/gpt-4o-mini", api_base=server.url)
+        result = pcf.run(domain, cfg, resume=run, log=lambda line: None)
+        assert len(server.requests) == 1  # only the revision: round one is not asked again
+        assert "### Program c0" in server.requests[0].messages[-1]["content"]
+    assert result.run_dir == run
+    report = json.loads((run / "report.json").read_text())
+    assert [r["round"] for r in report["rounds"]] == [1, 2]
+    assert [r["candidates"] for r in report["rounds"]] == [["c0"], ["r2c0"]]
+    r2 = json.loads((run / "candidates" / "r2c0" / "result.json").read_text())
+    assert r2["status"] == "ok" and r2["env_steps"] >= 256
+    # round one's training was read back, not redone: its metrics start with the same lines
+    after = (c0 / "metrics.jsonl").read_text()
+    assert after.startswith(metrics_before)
+    steps = [json.loads(line)["env_steps"] for line in after.splitlines() if "env_steps" in line]
+    assert steps == sorted(steps) and steps_before <= max(steps)
