@@ -66,12 +66,18 @@ class SuccessTracker(BaseCallback):
 
     Args:
         success_key: ``info`` key holding success.
-        metrics_path: Where one JSON line per rollout is appended.
+        metrics_path: Where one JSON line per rollout (at most one per ``log_every`` env
+            steps) is appended.
         progress_path: A small JSON file the parent process polls for a progress bar.
         total_steps: The planned budget, for the progress file.
         window: Episodes in the rolling success window.
         stats_fn: Optional callable returning reward-stage statistics to log.
         step_offset: Env steps already done before this ``learn`` call (resume).
+        log_every: At most one record per this many env steps. An off-policy
+            algorithm ends a "rollout" on every vectorized step; its records (and the
+            reward-stage means in them) then cover ``log_every`` steps each, so the
+            file stays small (on-policy rollouts are longer: one record each). The
+            last steps of a training always get their record.
     """
 
     def __init__(
@@ -83,6 +89,7 @@ class SuccessTracker(BaseCallback):
         window: int = 100,
         stats_fn: Any = None,
         step_offset: int = 0,
+        log_every: int = 1000,
     ) -> None:
         super().__init__()
         self.success_key = success_key
@@ -98,6 +105,8 @@ class SuccessTracker(BaseCallback):
         self._last_progress = 0.0
         self.extrinsic_returns: deque[float] = deque(maxlen=window)
         self._ep_extrinsic: list[float] | None = None
+        self.log_every = max(int(log_every), 1)
+        self._logged_at: int | None = None  # env steps of the last record
 
     def _on_step(self) -> bool:
         infos = self.locals.get("infos", [])
@@ -148,6 +157,12 @@ class SuccessTracker(BaseCallback):
         tmp.replace(self.progress_path)
 
     def _on_rollout_end(self) -> None:
+        if self._logged_at is not None and self.env_steps - self._logged_at < self.log_every:
+            return
+        self._write_record()
+
+    def _write_record(self) -> None:
+        self._logged_at = self.env_steps
         record: dict[str, Any] = {
             "env_steps": self.env_steps,
             "wall_s": round(time.perf_counter() - self._t0, 3),
@@ -169,5 +184,7 @@ class SuccessTracker(BaseCallback):
             fh.write(json.dumps(record) + "\n")
 
     def _on_training_end(self) -> None:
+        if self._logged_at is not None and self._logged_at < self.env_steps:
+            self._write_record()  # the steps since the last record
         if self.progress_path is not None:
             self._write_progress()
