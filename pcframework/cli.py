@@ -291,7 +291,10 @@ def _read_program(path: Path) -> str:
     """Read a program file; a non-``.py`` file is an LLM reply and must hold a code block."""
     if not path.is_file():
         raise ConfigError(f"program file {path} not found")
-    text = path.read_text(encoding="utf-8")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        raise ConfigError(f"program file {path} is not readable UTF-8 text") from None
     if path.suffix != ".py":
         from pcframework.program import extract_source
 
@@ -509,14 +512,17 @@ def eval_cmd(
     episodes: Annotated[int | None, typer.Option("--episodes", help="episodes per seed")] = None,
 ) -> None:
     """Evaluate the selected policy of RUN_DIR again on fresh seeds."""
-    from pcframework.config import load_config
+    from pcframework.config import config_for_eval, load_config
     from pcframework.jobs import execute_job
     from pcframework.registry import domain_of, get_task
     from pcframework.runs import RunDir, read_json
     from pcframework.train.evaluate import eval_seeds
 
     rd = RunDir.open(run_dir)
-    cfg = load_config(rd.config_path)
+    # the folder may come from elsewhere: it never loosens the sandbox's limits
+    cfg, notes = config_for_eval(load_config(rd.config_path))
+    for note in notes:
+        typer.echo(note, err=True)
     selection = read_json(rd.path / "selection.json")
     sel = selection.get("selected") if isinstance(selection, dict) else None
     if not sel:

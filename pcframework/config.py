@@ -350,32 +350,24 @@ _OUTWARD: tuple[tuple[str, str], ...] = (
     ("", "ray_address"),
 )
 
+# the sandbox's own limits on program calls: a run directory from elsewhere cannot
+# loosen them (``guarded = false`` would run its programs in the job's process)
+_SANDBOX_LIMITS: tuple[tuple[str, str], ...] = (
+    ("program", "guarded"),
+    ("program", "call_timeout_s"),
+    ("program", "worker_memory_mb"),
+    ("program", "tick_budget"),
+)
 
-def config_for_resume(
-    stored: RunConfig, caller: RunConfig | None = None
+
+def _from_caller(
+    stored: RunConfig, mine: RunConfig, keys: tuple[tuple[str, str], ...]
 ) -> tuple[RunConfig, list[str]]:
-    """The config a resumed run uses: the run directory's, except where data goes.
-
-    A run directory may come from someone else (docs/security.md), so its
-    ``config.toml`` decides the budget, the reward and the selection, but never
-    where prompts and API keys are sent, where cache files are written or where
-    jobs run: ``llm.model``, ``llm.api_base``, ``llm.cache_dir`` and
-    ``ray_address`` come from ``caller`` (the user's command line or config;
-    the defaults when ``None``).
-
-    Args:
-        stored: The config read from the run directory.
-        caller: The user's own settings for the resumed run.
-
-    Returns:
-        The config to use, and one note per stored value that was not used,
-        naming the option that sets it.
-    """
-    mine = caller or RunConfig()
+    """``stored`` with the settings ``keys`` taken from ``mine``, and a note per change."""
     out = stored.model_copy(deep=True)
     notes = []
     flags = {"model": "--model", "api_base": "--api-base", "ray_address": "--address"}
-    for section, name in _OUTWARD:
+    for section, name in keys:
         src = getattr(stored, section) if section else stored
         dst = getattr(out, section) if section else out
         want = getattr(getattr(mine, section) if section else mine, name)
@@ -389,3 +381,40 @@ def config_for_resume(
                 f"(using {want!r}); pass {how} to choose it"
             )
     return out, notes
+
+
+def config_for_resume(
+    stored: RunConfig, caller: RunConfig | None = None
+) -> tuple[RunConfig, list[str]]:
+    """The config a resumed run uses: the run directory's, except where data goes.
+
+    A run directory may come from someone else (docs/security.md), so its
+    ``config.toml`` decides the budget, the reward and the selection, but never
+    where prompts and API keys are sent, where cache files are written or where
+    jobs run: ``llm.model``, ``llm.api_base``, ``llm.cache_dir`` and
+    ``ray_address`` come from ``caller`` (the user's command line or config;
+    the defaults when ``None``). Nor does it set the sandbox's limits on program
+    calls (``program.guarded``, ``call_timeout_s``, ``worker_memory_mb``,
+    ``tick_budget``): those come from ``caller`` as well.
+
+    Args:
+        stored: The config read from the run directory.
+        caller: The user's own settings for the resumed run.
+
+    Returns:
+        The config to use, and one note per stored value that was not used,
+        naming the option that sets it.
+    """
+    return _from_caller(stored, caller or RunConfig(), _OUTWARD + _SANDBOX_LIMITS)
+
+
+def config_for_eval(stored: RunConfig) -> tuple[RunConfig, list[str]]:
+    """The config ``pcf eval`` uses: the run directory's, with the default sandbox limits.
+
+    Args:
+        stored: The config read from the run directory.
+
+    Returns:
+        The config to use, and one note per sandbox limit of ``stored`` not used.
+    """
+    return _from_caller(stored, RunConfig(), _SANDBOX_LIMITS)

@@ -7,11 +7,13 @@ regenerated (or produced for a run that was interrupted) at any time.
 from __future__ import annotations
 
 import math
+import zipfile
 from pathlib import Path
 from typing import Any
 
 from pcframework.errors import RunDirError
-from pcframework.runs import inside, read_jsonl, read_object, write_json, write_text
+from pcframework.program.schema import MAX_VARIABLES
+from pcframework.runs import check_npz, inside, read_jsonl, read_object, write_json, write_text
 from pcframework.train.callbacks import steps_to_success
 
 __all__ = ["build_report", "render_markdown", "write_plots", "write_report"]
@@ -379,7 +381,7 @@ def write_plots(run_dir: str | Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     run = Path(run_dir)
-    out = run / "plots"
+    out = inside(run, "plots")  # a symlink out of the run is refused
     out.mkdir(exist_ok=True)
     written = []
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -424,14 +426,21 @@ def write_plots(run_dir: str | Path) -> list[Path]:
     return written
 
 
+#: Most evaluation episodes and bins the plots draw.
+_MAX_TRACES = 20
+_MAX_PLOTTED_BINS = 100_000
+
+
 def _plot_traces(
     traces: list[list[list[float]]], program_json: Path, out: Path, label: str, plt: Any
 ) -> Path | None:
     """One panel per progress variable: its value along a few evaluation episodes."""
-    traces = [t for t in traces if t]
+    traces = [t for t in traces[:_MAX_TRACES] if t]
     if not traces:
         return None
     width = len(traces[0][0])
+    if width > MAX_VARIABLES:
+        return None  # not a trace this framework wrote (a program declares few variables)
     names = [f"var {i}" for i in range(width)]
     info = _maybe(program_json) or {}
     declared = info.get("variables") or []
@@ -458,6 +467,7 @@ def _plot_bin_visits(counts_file: Path, path: Path, label: str, plt: Any) -> Pat
     """Bar chart of visits per bin key from a saved count table (global counts)."""
     import numpy as np
 
+    check_npz(counts_file)
     with np.load(counts_file, allow_pickle=False) as data:
         names = [n for n in data.files if n.endswith("counts/keys")]
         if not names:
@@ -465,7 +475,7 @@ def _plot_bin_visits(counts_file: Path, path: Path, label: str, plt: Any) -> Pat
         prefix = names[0][: -len("keys")]
         keys = data[prefix + "keys"]
         counts = data[prefix + "counts"]
-    if keys.size == 0 or keys.ndim != 1:
+    if keys.size == 0 or keys.ndim != 1 or keys.size > _MAX_PLOTTED_BINS:
         return None
     order = np.argsort(keys)
     fig, ax = plt.subplots(figsize=(7, 3.5))
@@ -482,15 +492,38 @@ def _plot_bin_visits(counts_file: Path, path: Path, label: str, plt: Any) -> Pat
     return path
 
 
+#: What a run directory's files of the wrong shape raise while the report reads them
+#: (a number where a dict was, ``"abc"`` for a step count, a truncated archive...).
+_MALFORMED = (
+    TypeError, ValueError, AttributeError, KeyError, IndexError, OverflowError, EOFError,
+    OSError, zipfile.BadZipFile,
+)  # fmt: skip
+
+
 def write_report(run_dir: str | Path) -> dict[str, Any]:
     """Build and write ``report.json``, ``report.md`` and ``plots/``.
 
+    A run directory may come from elsewhere (``docs/security.md``): a file in it
+    that holds data of the wrong shape is a one-line :class:`RunDirError`, never
+    a traceback.
+
     Returns:
         The report dict.
+
+    Raises:
+        RunDirError: A file of the run is malformed, or a path leaves the run.
     """
     run = Path(run_dir)
-    write_plots(run)
-    report = build_report(run)
+    try:
+        write_plots(run)
+        report = build_report(run)
+    except RunDirError:
+        raise
+    except _MALFORMED as exc:
+        raise RunDirError(
+            f"{run}: cannot build the report, a file of the run holds data of the wrong "
+            f"shape ({type(exc).__name__}); the folder is damaged or was edited"
+        ) from None
     write_json(run / "report.json", report)
     write_text(run / "report.md", render_markdown(report))
     return report

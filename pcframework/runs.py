@@ -35,7 +35,10 @@ from typing import Any
 from pcframework.errors import RunDirError
 
 __all__ = [
+    "MAX_JSON_BYTES",
+    "MAX_NPZ_BYTES",
     "RunDir",
+    "check_npz",
     "inside",
     "read_json",
     "read_jsonl",
@@ -71,12 +74,65 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"not JSON serializable: {type(obj).__name__}")
 
 
+#: Largest JSON or JSON-lines file read from a run directory (a run writes a few MB).
+MAX_JSON_BYTES = 64 * 2**20
+#: Largest total uncompressed size of a ``.npz`` file of reward state read from a run.
+MAX_NPZ_BYTES = 2**30
+
+
+def _readable(path: Path, limit: int) -> None:
+    """Refuse a file of a run directory that is a symlink or larger than ``limit`` bytes.
+
+    A run directory from elsewhere may hold a symlink to a file outside it, or a
+    file so large that reading it exhausts memory.
+
+    Raises:
+        RunDirError: The file is a symlink or too large.
+    """
+    if path.is_symlink():
+        raise RunDirError(f"{path} is a symbolic link; a run directory holds plain files only")
+    try:
+        size = path.stat().st_size
+    except OSError:
+        return  # the read itself reports a missing file
+    if size > limit:
+        raise RunDirError(f"{path} is larger than {limit // 2**20} MB; refused")
+
+
+def check_npz(path: str | Path, limit: int = MAX_NPZ_BYTES) -> None:
+    """Refuse a ``.npz`` file that is a symlink, not a zip, or decompresses past ``limit``.
+
+    Call it before ``np.load`` of a file from a run directory: a compressed member
+    of a few kilobytes can hold gigabytes of zeros.
+
+    Args:
+        path: The ``.npz`` file.
+        limit: Largest total uncompressed size of its members, in bytes.
+
+    Raises:
+        RunDirError: The file is a symlink, not a zip archive, or too large unpacked.
+    """
+    import zipfile
+
+    path = Path(path)
+    _readable(path, limit)
+    try:
+        with zipfile.ZipFile(path) as archive:
+            total = sum(info.file_size for info in archive.infolist())
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError):
+        raise RunDirError(f"{path} is not a .npz archive") from None
+    if total > limit:
+        raise RunDirError(f"{path} unpacks to more than {limit // 2**20} MB; refused")
+
+
 def read_json(path: Path) -> Any:
     """Read a JSON file.
 
     Raises:
-        RunDirError: The file is missing or not valid JSON.
+        RunDirError: The file is missing, a symlink, larger than
+            :data:`MAX_JSON_BYTES`, or not valid JSON.
     """
+    _readable(Path(path), MAX_JSON_BYTES)
     try:
         return json.loads(Path(path).read_text(encoding="utf-8"))
     except FileNotFoundError:
@@ -85,6 +141,8 @@ def read_json(path: Path) -> Any:
         raise RunDirError(f"{path} is not valid JSON ({exc.msg} at line {exc.lineno})") from None
     except (UnicodeDecodeError, RecursionError):
         raise RunDirError(f"{path} is not valid JSON (not UTF-8, or nested too deeply)") from None
+    except OSError as exc:
+        raise RunDirError(f"{path} cannot be read ({type(exc).__name__})") from None
 
 
 def read_object(path: Path) -> dict[str, Any] | None:
@@ -102,10 +160,15 @@ def read_object(path: Path) -> dict[str, Any] | None:
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
-    """Read a JSON-lines file; a missing file is empty and a line cut by a kill is skipped."""
+    """Read a JSON-lines file; a missing file is empty and a line cut by a kill is skipped.
+
+    Raises:
+        RunDirError: The file is a symlink or larger than :data:`MAX_JSON_BYTES`.
+    """
     path = Path(path)
     if not path.is_file():
         return []
+    _readable(path, MAX_JSON_BYTES)
     out = []
     for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
         try:
@@ -199,13 +262,15 @@ class RunDir:
         """Open an existing run directory.
 
         Raises:
-            RunDirError: It does not exist or has no ``config.toml``.
+            RunDirError: It does not exist, has no ``config.toml``, or its
+                ``config.toml`` is a symlink or too large.
         """
         run = cls(path)
         if not run.path.is_dir():
             raise RunDirError(f"run directory {run.path} does not exist")
         if not run.config_path.is_file():
             raise RunDirError(f"{run.path} is not a run directory (no config.toml)")
+        _readable(run.config_path, MAX_JSON_BYTES)
         return run
 
     # -- paths -------------------------------------------------------------

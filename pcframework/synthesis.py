@@ -193,7 +193,10 @@ def read_candidates(rd: RunDir, summary: Any) -> list[dict[str, Any]]:
     for item in summary:
         c = dict(item)
         path = rd.inside("programs", f"{c['id']}.py")
-        c["source"] = path.read_text(encoding="utf-8") if path.is_file() else None
+        try:
+            c["source"] = path.read_text(encoding="utf-8") if path.is_file() else None
+        except (OSError, UnicodeDecodeError):
+            raise RunDirError(f"{path} is not a readable UTF-8 program") from None
         out.append(c)
     return out
 
@@ -227,9 +230,12 @@ def baseline_program(
         if chosen is None:
             return None, "progress", "no progress program passed the checks, so it has none"
         return chosen["source"], "progress", ""
-    path = rd.path / "llm-reward" / "reward.py"
+    path = rd.inside("llm-reward", "reward.py")
     if path.is_file():
-        return path.read_text(encoding="utf-8"), "reward", ""
+        try:
+            return path.read_text(encoding="utf-8"), "reward", ""
+        except (OSError, UnicodeDecodeError):
+            raise RunDirError(f"{path} is not a readable UTF-8 program") from None
     try:
         cands, _ = ask_for_programs(
             task,

@@ -77,9 +77,12 @@ class ReplyCache:
         if not path.is_file():
             return []
         try:
-            return list(json.loads(path.read_text(encoding="utf-8")).get("replies", []))
-        except (OSError, json.JSONDecodeError):
+            replies = json.loads(path.read_text(encoding="utf-8")).get("replies", [])
+        except (OSError, ValueError, AttributeError, RecursionError):
+            return []  # not UTF-8, not JSON, not an object: a cache file from elsewhere
+        if not isinstance(replies, list):
             return []
+        return [r for r in replies if _is_reply(r)]
 
     def add(
         self,
@@ -139,9 +142,19 @@ class ReplyCache:
         if not path.is_file():
             return []
         try:
-            return [str(k) for k in json.loads(path.read_text(encoding="utf-8"))]
-        except (OSError, json.JSONDecodeError, TypeError):
+            keys = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError, RecursionError):
             return []
+        return [k for k in keys if type(k) is str] if isinstance(keys, list) else []
+
+
+def _is_reply(record: Any) -> bool:
+    """Whether a stored record has the shape :meth:`ReplyCache.add` writes."""
+    return (
+        isinstance(record, dict)
+        and type(record.get("text", "")) is str
+        and all(type(record.get(k, 0)) is int for k in ("prompt_tokens", "completion_tokens"))
+    )
 
 
 def _atomic_write(path: Path, text: str) -> None:

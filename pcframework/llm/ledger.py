@@ -26,9 +26,10 @@ class Ledger:
         self.records: list[dict[str, Any]] = []
         self._lock = threading.Lock()
         if self.path is not None and self.path.is_file():
-            for line in self.path.read_text(encoding="utf-8").splitlines():
-                if line.strip():
-                    self.records.append(json.loads(line))
+            from pcframework.runs import read_jsonl
+
+            # a resumed run's ledger may come from elsewhere: junk lines are skipped
+            self.records.extend(read_jsonl(self.path))
 
     def record(
         self,

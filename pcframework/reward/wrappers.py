@@ -39,6 +39,7 @@ from pcframework.reward.progress_info import (
     complete_pending,
 )
 from pcframework.reward.strategy import arrays_to_state, state_to_arrays
+from pcframework.runs import check_npz
 
 __all__ = [
     "BonusCollapseWarning",
@@ -333,6 +334,7 @@ def _load(core: _RewardCore, path: str | Path) -> None:
     if not p.is_file():
         raise RewardError(f"reward state file {p} not found")
     try:
+        check_npz(p)  # a symlink out of the run, or a decompression bomb
         with np.load(p, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
     except Exception as exc:

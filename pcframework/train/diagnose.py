@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from pcframework.runs import inside, read_jsonl, read_object, write_json
+from pcframework.runs import check_npz, inside, read_jsonl, read_object, write_json
 from pcframework.train.callbacks import MIN_EPISODES
 
 __all__ = [
@@ -306,6 +306,7 @@ def _count_part(job: Path) -> tuple[dict[str, Any], dict[str, str]]:
     if not path.is_file():
         return {}, {"count_table": "the job wrote no reward_state.npz"}
     try:
+        check_npz(path)
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files if k.startswith("bonus/counts/")}
     except Exception as exc:  # noqa: BLE001 - an unreadable file is a reason, not a crash

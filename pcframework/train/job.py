@@ -16,6 +16,7 @@ a resumed run builds its specs again from the run's config.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, Literal
@@ -33,6 +34,7 @@ __all__ = [
     "TrainingSettings",
     "job_done",
     "job_result",
+    "read_result",
     "job_spec",
     "reward_spec",
     "run_reward",
@@ -304,6 +306,38 @@ def job_spec(
     )
 
 
+def read_result(path: Path) -> dict[str, Any]:
+    """A job's ``result.json``, checked: the run directory may come from elsewhere.
+
+    Args:
+        path: The file.
+
+    Returns:
+        Its content.
+
+    Raises:
+        RunDirError: It is not valid JSON, or ``status``, ``env_steps``,
+            ``train_success`` or ``error`` has the wrong type (or is not finite).
+    """
+    data = read_json(path)
+    if not isinstance(data, dict):
+        raise RunDirError(f"{path} is not a JSON object")
+    steps = data.get("env_steps", 0)
+    success = data.get("train_success")
+    if (
+        type(data.get("status", "")) is not str
+        or type(steps) is not int
+        or steps < 0
+        or not (success is None or (type(success) in (int, float) and math.isfinite(success)))
+        or not (data.get("error") is None or type(data.get("error")) is str)
+    ):
+        raise RunDirError(
+            f"{path} is not a job result (status, env_steps, train_success, error of the "
+            "wrong type)"
+        )
+    return data
+
+
 def job_done(job: JobSpec) -> bool:
     """Whether a job has nothing left to do: it failed, or trained to ``until_steps``.
 
@@ -312,17 +346,21 @@ def job_done(job: JobSpec) -> bool:
 
     Returns:
         ``True`` when its ``result.json`` says so.
+
+    Raises:
+        RunDirError: Its ``result.json`` is valid JSON of the wrong shape.
     """
     path = job.out_dir / "result.json"
     if not path.is_file():
         return False
     try:
-        data = read_json(path)
+        read_json(path)
     except RunDirError:
-        return False
+        return False  # cut by a kill: the job runs again
+    data = read_result(path)
     if data.get("status") == "failed":
         return True
-    return int(data.get("env_steps", 0)) >= job.until_steps
+    return data.get("env_steps", 0) >= job.until_steps
 
 
 def job_result(job: JobSpec) -> dict[str, Any]:
@@ -333,8 +371,11 @@ def job_result(job: JobSpec) -> dict[str, Any]:
 
     Returns:
         Its ``result.json`` content.
+
+    Raises:
+        RunDirError: Its ``result.json`` is malformed (see :func:`read_result`).
     """
     path = job.out_dir / "result.json"
     if path.is_file():
-        return read_json(path)
+        return read_result(path)
     return {"status": "failed", "error": "no result written"}

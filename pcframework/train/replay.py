@@ -21,7 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from pcframework.errors import PcfError
+from pcframework.errors import PcfError, RunDirError
+from pcframework.runs import check_npz
 
 __all__ = ["ReplayStateError", "load_replay_buffer", "save_replay_buffer"]
 
@@ -75,13 +76,18 @@ def load_replay_buffer(buffer: Any, path: Path) -> None:
     Raises:
         ReplayStateError: The file is not a saved buffer of this shape and dtype.
     """
+    target = _arrays(buffer)
+    try:
+        # no larger than this buffer's own arrays: a run from elsewhere may hold a bomb
+        check_npz(path, sum(a.nbytes for a in target.values()) + 2**20)
+    except RunDirError as exc:
+        raise ReplayStateError(f"not a readable replay buffer: {exc}") from None
     try:
         with np.load(path, allow_pickle=False) as saved:
             data = {key: saved[key] for key in saved.files}
     except (OSError, ValueError) as exc:
         raise ReplayStateError(f"{path}: not a readable replay buffer ({exc})") from None
     counters = data.pop("__counters__", None)
-    target = _arrays(buffer)
     if counters is None or counters.shape != (3,) or set(data) != set(target):
         raise ReplayStateError(f"{path}: its arrays do not match this model's replay buffer")
     pos, full, rows = (int(v) for v in counters)

@@ -1,0 +1,218 @@
+"""Issue 13, second pass: run directories, caches and program files from elsewhere.
+
+Each attack is a file an outsider could hand over (a run directory for ``pcf report``,
+``pcf eval`` or ``pcf run --resume``, an LLM cache, a reply file for ``pcf check``).
+Each asserts the error class (a PcfError subclass, exit code 2 and one line through
+the CLI) and the absence of side effects: nothing written outside the run, no report
+written from a malformed one.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pcframework.errors import RunDirError
+
+HEADER = 'VARIABLES = [{"name": "x", "direction": "increasing"}]\n'
+
+
+def _run(tmp_path: Path, result: str | None = None) -> Path:
+    run = tmp_path / "run"
+    (run / "candidates" / "c0").mkdir(parents=True)
+    (run / "config.toml").write_text('task = "minigrid/doorkey-5x5"\n')
+    (run / "state.json").write_text(json.dumps({"synthesis": [{"id": "c0", "status": "ok"}]}))
+    if result is not None:
+        (run / "candidates" / "c0" / "result.json").write_text(result)
+    (tmp_path / "outside").mkdir()
+    return run
+
+
+def _cli(args: list[str], capsys) -> str:
+    from pcframework.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main(args)
+    assert info.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err and "\n" not in err and "Traceback" not in err
+    return err
+
+
+@pytest.mark.parametrize(
+    ("edit", "fragment"),
+    [
+        (lambda r: (r / "config.toml").write_text("task = [\n"), "TOMLDecodeError"),
+        (lambda r: (r / "config.toml").write_text('llm = "x"\n'), "AttributeError"),
+        (lambda r: (r / "candidates/c0/result.json").write_text('{"env_steps": "abc"}'),
+         "ValueError"),
+        (lambda r: (r / "candidates/c0/result.json").write_text('{"env_steps": Infinity}'),
+         "OverflowError"),
+        (lambda r: [(r / "eval.json").write_text('{"results": [1]}'),
+                    (r / "selection.json").write_text('{"selected": "c0"}')], "AttributeError"),
+        (lambda r: (r / "llm").mkdir() or (r / "llm/ledger.jsonl").write_text(
+            '{"prompt_tokens": "x"}\n'), "ValueError"),
+        (lambda r: (r / "candidates/c0/metrics.jsonl").write_text(
+            '{"env_steps": "x", "success": "y"}\n{"env_steps": null, "success": 1}\n'),
+         "TypeError"),
+        (lambda r: (r / "candidates/c0/diagnosis.json").write_text('{"variables": 5}'),
+         "TypeError"),
+    ],
+    ids=["toml", "llm-str", "steps-str", "steps-inf", "eval-list", "ledger", "metrics",
+         "diagnosis"],
+)  # fmt: skip
+def test_pcf_report_refuses_malformed_files_in_one_line(tmp_path, capsys, edit, fragment):
+    run = _run(tmp_path, '{"status": "ok", "env_steps": 10}')
+    edit(run)
+    err = _cli(["report", str(run)], capsys)
+    assert fragment in err and "wrong shape" in err
+    assert not (run / "report.md").exists() and not (run / "report.json").exists()
+
+
+def test_pcf_report_writes_no_plot_through_a_symlink(tmp_path, capsys):
+    run = _run(tmp_path)
+    (run / "plots").symlink_to(tmp_path / "outside")
+    err = _cli(["report", str(run)], capsys)
+    assert "leaves the run directory" in err
+    assert list((tmp_path / "outside").iterdir()) == []
+
+
+def test_files_of_a_run_are_not_read_through_symlinks_or_when_huge(tmp_path, capsys):
+    from pcframework.runs import MAX_JSON_BYTES, read_json, read_jsonl
+
+    run = _run(tmp_path)
+    secret = tmp_path / "outside" / "secret.json"
+    secret.write_text('{"status": "SECRET"}')
+    (run / "candidates/c0/result.json").symlink_to(secret)
+    err = _cli(["report", str(run)], capsys)
+    assert "symbolic link" in err and "SECRET" not in err
+    assert not (run / "report.json").exists()
+    (run / "config.toml").rename(run / "real.toml")
+    (run / "config.toml").symlink_to("/etc/hostname")
+    assert "symbolic link" in _cli(["report", str(run)], capsys)
+    huge = run / "state.json"
+    with huge.open("wb") as fh:
+        fh.truncate(MAX_JSON_BYTES + 1)  # sparse: nothing is really written
+    for read in (read_json, read_jsonl):
+        with pytest.raises(RunDirError, match="larger than"):
+            read(huge)
+
+
+def test_npz_decompression_bombs_and_symlinks_are_refused(tmp_path):
+    from pcframework.runs import check_npz
+
+    bomb = tmp_path / "state.npz"
+    np.savez_compressed(bomb, keys=np.zeros(100_000, np.int64))  # 800 kB unpacked, ~1 kB packed
+    assert bomb.stat().st_size < 10_000
+    with pytest.raises(RunDirError, match="unpacks to more than"):
+        check_npz(bomb, limit=2**19)
+    check_npz(bomb, limit=2**20)
+    (tmp_path / "link.npz").symlink_to(bomb)
+    with pytest.raises(RunDirError, match="symbolic link"):
+        check_npz(tmp_path / "link.npz")
+    (tmp_path / "junk.npz").write_bytes(b"\x80\x04junk")
+    with pytest.raises(RunDirError, match="not a .npz"):
+        check_npz(tmp_path / "junk.npz")
+
+
+def test_a_run_directory_cannot_loosen_the_sandbox_limits():
+    from pcframework.config import RunConfig, config_for_eval, config_for_resume
+
+    stored = RunConfig.model_validate(
+        {
+            "task": "minigrid/doorkey-5x5",
+            "training": {"steps": 1234},
+            "program": {
+                "guarded": False,
+                "tick_budget": 10**15,
+                "call_timeout_s": 600,
+                "worker_memory_mb": 10**9,
+            },
+        }
+    )
+    defaults = RunConfig().program
+    for used, notes in (config_for_eval(stored), config_for_resume(stored)):
+        assert used.program.guarded is True
+        assert used.program.tick_budget == defaults.tick_budget
+        assert used.program.call_timeout_s == defaults.call_timeout_s
+        assert used.program.worker_memory_mb == defaults.worker_memory_mb
+        assert used.training.steps == 1234  # the budget stays
+        assert any("program.guarded = False" in n for n in notes)
+        assert all("\n" not in n for n in notes)
+    assert stored.program.guarded is False
+
+
+@pytest.mark.parametrize(
+    "result",
+    [
+        "[1]",
+        '{"status": "ok", "env_steps": "abc"}',
+        '{"status": "ok", "env_steps": 5, "train_success": "x"}',
+        '{"status": "ok", "env_steps": 5, "train_success": NaN}',
+        '{"status": 3, "env_steps": 5}',
+        '{"status": "ok", "env_steps": -1}',
+        '{"status": "failed", "error": {"a": 1}}',
+    ],
+)
+def test_a_resumed_job_result_of_the_wrong_shape_is_refused(tmp_path, result):
+    from pcframework.train.job import job_done, job_result
+
+    class Job:
+        out_dir = tmp_path
+        until_steps = 1
+
+    (tmp_path / "result.json").write_text(result)
+    for read in (job_done, job_result):
+        with pytest.raises(RunDirError) as info:
+            read(Job)  # type: ignore[arg-type]
+        assert "\n" not in str(info.value)
+
+
+def test_a_resumed_program_that_is_not_utf8_is_refused(tmp_path):
+    from pcframework.runs import RunDir
+    from pcframework.synthesis import read_candidates
+
+    run = _run(tmp_path)
+    (run / "programs").mkdir()
+    (run / "programs" / "c0.py").write_bytes(b"\xff\xfe\x00" + HEADER.encode())
+    with pytest.raises(RunDirError, match="UTF-8"):
+        read_candidates(RunDir(run), [{"id": "c0", "status": "ok"}])
+
+
+def test_pcf_check_refuses_a_program_file_that_is_not_utf8(tmp_path, capsys):
+    for name in ("p.py", "reply.md"):
+        path = tmp_path / name
+        path.write_bytes(b"\xff\xfe" + HEADER.encode() + b"def progress(state):\n    return 0\n")
+        err = _cli(["check", str(path), "--task", "minigrid/doorkey-5x5"], capsys)
+        assert "UTF-8" in err
+
+
+@pytest.mark.parametrize(
+    "content",
+    [
+        b"[1, 2]",
+        b'{"replies": "x"}',
+        b'{"replies": [1, {"text": 5}, {"text": "t", "prompt_tokens": "x"}]}',
+        b"\xff\xfe",
+        b"[" * 100_000,
+    ],
+)
+def test_a_foreign_llm_cache_entry_is_ignored(tmp_path, content):
+    from pcframework.llm.cache import ReplyCache
+
+    cache = ReplyCache(tmp_path)
+    path = cache._path("abcdef")
+    path.parent.mkdir(parents=True)
+    path.write_bytes(content)
+    assert cache.get("abcdef") == []
+
+
+def test_a_ledger_with_junk_lines_loads(tmp_path):
+    from pcframework.llm.ledger import Ledger
+
+    path = tmp_path / "ledger.jsonl"
+    path.write_text('{"a": 1}\nnot json\n[1, 2]\n')
+    assert Ledger(path).records == [{"a": 1}]
