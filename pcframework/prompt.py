@@ -32,8 +32,12 @@ lists and dicts it is given; one that tries gets a one-line
 from __future__ import annotations
 
 import importlib.resources
+import json
 import os
 import re
+import select
+import signal
+import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -119,7 +123,7 @@ def build_environment(
         prefixes["domain"] = jinja2.FileSystemLoader(domain_dirs)
     loader = jinja2.ChoiceLoader(
         [
-            jinja2.FileSystemLoader([str(d) for d in search_path(domain, user_dirs)]),
+            _FolderLoader([str(d) for d in search_path(domain, user_dirs)]),
             jinja2.PrefixLoader(prefixes),
         ]
     )
@@ -267,7 +271,129 @@ def _context(
     }
 
 
+#: Largest template file read, in bytes.
+MAX_TEMPLATE_BYTES = 1024 * 1024
+#: Wall-clock limit of rendering one template, in seconds.
+RENDER_TIMEOUT_S = 10.0
+#: Address space a rendering may add to what the process holds, in MB.
+RENDER_MEMORY_MB = 512
+#: Longest rendered prompt, in characters.
+MAX_RENDERED_CHARS = 1024 * 1024
+
+
+class _FolderLoader(jinja2.FileSystemLoader):
+    """A file loader that refuses what a template folder from elsewhere may hold.
+
+    A template that is a symlink leading out of its folder, larger than
+    :data:`MAX_TEMPLATE_BYTES` or not UTF-8 is a one-line :class:`PromptError`.
+    """
+
+    def get_source(  # noqa: D102
+        self, environment: jinja2.Environment, template: str
+    ) -> tuple[str, str, Any]:
+        parts = jinja2.loaders.split_template_path(template)
+        for folder in self.searchpath:
+            path = Path(folder).joinpath(*parts)
+            if not path.is_file():
+                continue
+            try:
+                path.resolve().relative_to(Path(folder).resolve())
+            except ValueError:
+                raise PromptError(
+                    f"template {path} is a link that leads out of its folder; refused"
+                ) from None
+            if path.stat().st_size > MAX_TEMPLATE_BYTES:
+                raise PromptError(f"template {path} is larger than {MAX_TEMPLATE_BYTES} bytes")
+            try:
+                return super().get_source(environment, template)
+            except UnicodeDecodeError:
+                raise PromptError(f"template {path} is not UTF-8 text") from None
+        raise jinja2.TemplateNotFound(template)
+
+
 def _render(env: jinja2.Environment, name: str, context: Mapping[str, Any]) -> str:
+    """Render ``name`` in a forked process with a wall-clock and a memory limit.
+
+    Template folders may come from elsewhere (``docs/security.md``): the sandbox
+    stops attribute walks, and the limits stop what it does not count, such as
+    ``'a' * 10**10``, ``10 ** 10 ** 8`` or two nested ``range(100000)`` loops.
+
+    Raises:
+        PromptError: The template is unsafe, fails, runs past
+            :data:`RENDER_TIMEOUT_S`, exhausts :data:`RENDER_MEMORY_MB` or renders
+            more than :data:`MAX_RENDERED_CHARS` characters.
+    """
+    from pcframework.program.child import limit_child, write_all
+
+    read_fd, write_fd = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # pragma: no cover - runs in the child
+        code = 0
+        try:
+            os.close(read_fd)
+            limit_child(RENDER_MEMORY_MB, RENDER_TIMEOUT_S + 1)
+            try:
+                reply = {"text": _render_here(env, name, context)}
+            except PromptError as exc:
+                reply = {"error": str(exc)}
+            except Exception as exc:  # noqa: BLE001 - any failure is the template's
+                where = _template_file(exc) or name
+                reply = {
+                    "error": f"template {where} failed while rendering "
+                    f"({type(exc).__name__}); templates may only format the values they are given"
+                }
+            if len(reply.get("text", "")) > MAX_RENDERED_CHARS:
+                reply = {"error": f"template {name!r} renders more than {MAX_RENDERED_CHARS} "
+                         "characters"}  # fmt: skip
+            write_all(write_fd, json.dumps(reply).encode("utf-8"))
+        except BaseException:  # noqa: BLE001 - the child must never return into the caller
+            code = 3
+        finally:
+            os._exit(code)
+    os.close(write_fd)
+    chunks: list[bytes] = []
+    deadline = time.monotonic() + RENDER_TIMEOUT_S
+    timed_out = False
+    try:
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                timed_out = True
+                break
+            ready, _, _ = select.select([read_fd], [], [], left)
+            if ready:
+                chunk = os.read(read_fd, 65536)
+                if not chunk:
+                    break
+                chunks.append(chunk)
+    finally:
+        os.close(read_fd)
+    if timed_out:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    _, status = os.waitpid(pid, 0)
+    if timed_out:
+        raise PromptError(
+            f"template {name!r} did not finish rendering within {RENDER_TIMEOUT_S:g} s; "
+            "templates may not loop or compute much"
+        )
+    try:
+        reply = json.loads(b"".join(chunks).decode("utf-8"))
+    except ValueError:
+        reply = None
+    if not isinstance(reply, dict):
+        raise PromptError(
+            f"template {name!r} stopped the rendering process (exit status {status}; past "
+            f"{RENDER_MEMORY_MB} MB of memory?); templates may not build huge values"
+        )
+    if "error" in reply:
+        raise PromptError(str(reply["error"]))
+    return str(reply["text"])
+
+
+def _render_here(env: jinja2.Environment, name: str, context: Mapping[str, Any]) -> str:
     try:
         template = env.get_template(name)
         text = template.render(**context)
