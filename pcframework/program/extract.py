@@ -26,9 +26,9 @@ def has_fence(text: str) -> bool:
     """Return whether ``text`` contains a fenced code block opening.
 
     Args:
-        text: A reply or plain source.
+        text: A reply or plain source (anything else has no fence).
     """
-    return _FENCE_RE.search(text) is not None
+    return type(text) is str and _FENCE_RE.search(text) is not None
 
 
 def _blocks(reply: str) -> list[tuple[str, str]]:
@@ -78,8 +78,10 @@ def extract_source(reply: str, *, prefer: str = "progress") -> str:
 
     Raises:
         ExtractionError: The reply has no fenced python block, or no block
-            defines ``progress`` or ``reward``.
+            defines ``progress`` or ``reward``, or the reply is not a ``str``.
     """
+    if type(reply) is not str:
+        raise ExtractionError(f"a reply is text, got {type(reply).__name__}")
     blocks = [body for lang, body in _blocks(reply) if lang in _PYTHON_TAGS]
     if not blocks:
         raise ExtractionError(

@@ -265,7 +265,7 @@ def _fmt_(value: Any) -> Any:
 
 _PLAIN_BUILTINS = (
     "abs", "bool", "chr", "divmod", "enumerate", "filter", "float", "int", "len",
-    "map", "next", "ord", "reversed", "round", "slice", "zip",
+    "map", "next", "ord", "reversed", "slice", "zip",
     "True", "False", "None", *CATCHABLE_EXCEPTIONS,
 )  # fmt: skip
 
@@ -500,10 +500,31 @@ class Runtime(Meter):
         return all(self.sized(values, "all()"))
 
     def safe_pow(self, base: Any, exp: Any, mod: Any = None) -> Any:
-        """``pow``, with the size checks of ``**``."""
+        """``pow``, with the size checks of ``**``; a modular power is charged for its work.
+
+        ``pow(b, e, m)`` squares ``e.bit_length()`` times numbers of ``m``'s size in
+        one C call, which no tick sees: it is charged one tick per squaring and
+        64-bit word of ``m``.
+        """
         if mod is not None:
+            if type(exp) in (int, bool) and type(mod) in (int, bool):
+                self.charge(exp.bit_length() * max(1, mod.bit_length() // 64))
             return pow(base, exp, mod)
         return self._ops["_pow_"](base, exp)
+
+    def safe_round(self, number: Any, ndigits: Any = None) -> Any:
+        """``round``, with ``ndigits`` clamped where the result no longer changes.
+
+        ``round(x, -10**8)`` would compute ``10 ** 10**8`` in one C call; every
+        number a program can build is below ``10 ** 20000`` (``MAX_INT_BITS``), so
+        rounding to ``-20000`` digits gives the same 0, and floats have no digits
+        past 400.
+        """
+        if ndigits is None:
+            return round(number)
+        if type(ndigits) in (int, bool) or isinstance(ndigits, np.integer):
+            ndigits = min(max(int(ndigits), -20_000), 400)
+        return round(number, ndigits)
 
     def safe_str(self, value: Any = "") -> str:
         """``str`` of numbers and strings only."""
@@ -545,6 +566,7 @@ class Runtime(Meter):
             any=self.safe_any,
             all=self.safe_all,
             pow=self.safe_pow,
+            round=self.safe_round,
             isinstance=self.safe_isinstance,
         )
         g: dict[str, Any] = {
