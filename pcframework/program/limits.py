@@ -62,6 +62,10 @@ FLOAT_TYPES = frozenset((float, np.float64, np.float32, np.float16))
 
 _ND = np.ndarray
 _SEQ_TYPES = (str, bytes, list, tuple)
+#: Integer types a sequence may be repeated by (``'ab' * np.int64(3e9)`` repeats too).
+_REPEAT_TYPES = frozenset(
+    (int, bool, *(t for t in NUMPY_SCALAR_TYPES if issubclass(t, (np.integer, np.bool_))))
+)
 
 
 class Stop(BaseException):
@@ -246,12 +250,12 @@ class Meter:
         elif op == "*":
             if ta is int and tb is int:
                 _check_int_bits(a.bit_length() + b.bit_length())
-            elif ta in _SEQ_TYPES and tb in (int, bool):
-                check_len(len(a) * max(b, 0), "the repeated sequence")
-                self.alloc(len(a) * max(b, 0))
-            elif tb in _SEQ_TYPES and ta in (int, bool):
-                check_len(len(b) * max(a, 0), "the repeated sequence")
-                self.alloc(len(b) * max(a, 0))
+            elif ta in _SEQ_TYPES and tb in _REPEAT_TYPES:
+                check_len(len(a) * max(int(b), 0), "the repeated sequence")
+                self.alloc(len(a) * max(int(b), 0))
+            elif tb in _SEQ_TYPES and ta in _REPEAT_TYPES:
+                check_len(len(b) * max(int(a), 0), "the repeated sequence")
+                self.alloc(len(b) * max(int(a), 0))
         elif op == "**":
             if ta in (int, bool) and tb in (int, bool) and b > 0 and abs(a) > 1:
                 _check_int_bits(a.bit_length() * b)

@@ -56,3 +56,39 @@ def test_a_modular_pow_with_a_huge_exponent_is_charged():
         program({})
     assert "tick budget" in str(info.value) and "\n" not in str(info.value)
     assert time.monotonic() - t0 < 1.0
+
+
+@pytest.mark.parametrize(
+    "expr",
+    [
+        "'ab' * np.int64(10 ** 9)",
+        "[0] * np.int64(10 ** 9)",
+        "np.int32(10 ** 9) * (0,)",
+        "b'a' * np.int64(10 ** 9)",
+    ],
+)
+def test_repeating_a_sequence_by_a_numpy_integer_is_capped(expr):
+    program = compile_program(
+        HEADER + f"def progress(state):\n    return (float(len({expr})),)\n", {}
+    )
+    t0 = time.monotonic()
+    with pytest.raises(ProgramBudgetError) as info:
+        program({})
+    assert "repeated sequence" in str(info.value) and "\n" not in str(info.value)
+    assert time.monotonic() - t0 < 1.0
+
+
+def test_a_c_level_hash_bomb_fails_in_the_worker_within_its_limit(tmp_path):
+    from pcframework.errors import ProgramCrashed
+    from pcframework.program import run_isolated
+
+    program = compile_program(
+        HEADER + "def progress(state):\n    a = (0,)\n    for i in range(60):\n"
+        "        a = (a, a)\n    return (float(len({a: 1})),)\n",  # 2**60 hash steps in C
+        {},
+    )
+    t0 = time.monotonic()
+    with pytest.raises(ProgramCrashed) as info:
+        run_isolated(program, [{}], timeout_s=2)
+    assert "\n" not in str(info.value)
+    assert time.monotonic() - t0 < 10
