@@ -99,6 +99,27 @@ def _readable(path: Path, limit: int) -> None:
         raise RunDirError(f"{path} is larger than {limit // 2**20} MB; refused")
 
 
+def _refuse_links(root: Path) -> None:
+    """Refuse a run directory that holds a symbolic link anywhere inside it.
+
+    pcframework writes plain files and folders only; a link in a folder from
+    elsewhere could make a report, an evaluation or a resumed run read or write
+    outside it.
+
+    Raises:
+        RunDirError: The first link found.
+    """
+    for folder, dirs, files in os.walk(root, followlinks=False):
+        for name in (*dirs, *files):
+            path = Path(folder, name)
+            if path.is_symlink():
+                shown = str(path.relative_to(root))[:120]
+                raise RunDirError(
+                    f"{root}: {shown!r} is a symbolic link; a run directory holds plain files "
+                    "only"
+                )
+
+
 def check_npz(path: str | Path, limit: int = MAX_NPZ_BYTES) -> None:
     """Refuse a ``.npz`` file that is a symlink, not a zip, or decompresses past ``limit``.
 
@@ -262,8 +283,10 @@ class RunDir:
         """Open an existing run directory.
 
         Raises:
-            RunDirError: It does not exist, has no ``config.toml``, or its
-                ``config.toml`` is a symlink or too large.
+            RunDirError: It does not exist, has no ``config.toml``, its
+                ``config.toml`` is too large, or it holds a symbolic link anywhere
+                (a ``prompts/`` or ``programs/`` link would make a resumed run
+                write outside the folder).
         """
         run = cls(path)
         if not run.path.is_dir():
@@ -271,6 +294,7 @@ class RunDir:
         if not run.config_path.is_file():
             raise RunDirError(f"{run.path} is not a run directory (no config.toml)")
         _readable(run.config_path, MAX_JSON_BYTES)
+        _refuse_links(run.path)
         return run
 
     # -- paths -------------------------------------------------------------

@@ -72,11 +72,14 @@ def test_pcf_report_refuses_malformed_files_in_one_line(tmp_path, capsys, edit, 
     assert not (run / "report.md").exists() and not (run / "report.json").exists()
 
 
-def test_pcf_report_writes_no_plot_through_a_symlink(tmp_path, capsys):
+@pytest.mark.parametrize("command", ["report", "eval", "run"])
+@pytest.mark.parametrize("folder", ["plots", "prompts", "programs", "replies", "llm"])
+def test_a_run_directory_holding_a_symlink_is_refused(tmp_path, capsys, command, folder):
     run = _run(tmp_path)
-    (run / "plots").symlink_to(tmp_path / "outside")
-    err = _cli(["report", str(run)], capsys)
-    assert "leaves the run directory" in err
+    (run / folder).symlink_to(tmp_path / "outside")
+    args = ["run", "--resume", str(run)] if command == "run" else [command, str(run)]
+    err = _cli(args, capsys)
+    assert f"{folder!r} is a symbolic link" in err
     assert list((tmp_path / "outside").iterdir()) == []
 
 
