@@ -115,8 +115,7 @@ def _refuse_links(root: Path) -> None:
             if path.is_symlink():
                 shown = str(path.relative_to(root))[:120]
                 raise RunDirError(
-                    f"{root}: {shown!r} is a symbolic link; a run directory holds plain files "
-                    "only"
+                    f"{root}: {shown!r} is a symbolic link; a run directory holds plain files only"
                 )
 
 
