@@ -318,7 +318,7 @@ MATH = _math_facade()
 
 
 def checked_dot(a: Any, b: Any, meter: Meter) -> Any:
-    """``np.dot(a, b)`` (also ``a.dot(b)`` and ``np.matmul``), its size checked before it is built."""
+    """``np.dot(a, b)`` (``a.dot(b)``, ``np.matmul``), its size checked before it is built."""
     if np.ndim(a) == 0 or np.ndim(b) == 0:
         check_broadcast(a, b)
     else:
