@@ -196,6 +196,13 @@ def with_task_defaults(reward: RewardConfig, defaults: Any) -> RewardConfig:
     )
 
 
+#: Upper bounds on the sizes a config may ask for, so that a config from elsewhere (a run
+#: directory's ``config.toml``) cannot make a job build a million envs or evaluate forever.
+MAX_ENVS = 1024
+MAX_EVAL_SEEDS = 1000
+MAX_EVAL_EPISODES = 10_000
+
+
 class TrainingConfig(_Model):
     """Training settings; ``None`` means "use the task's default".
 
@@ -210,7 +217,7 @@ class TrainingConfig(_Model):
 
     algo: str | None = None
     steps: int | None = Field(default=None, gt=0)
-    n_envs: int | None = Field(default=None, gt=0)
+    n_envs: int | None = Field(default=None, gt=0, le=MAX_ENVS)
     hyperparams: dict[str, Any] = Field(default_factory=dict)
     device: str = "cpu"
     torch_threads: int = Field(default=1, ge=1)
@@ -239,8 +246,8 @@ class EvalConfig(_Model):
         deterministic: Use the deterministic policy.
     """
 
-    seeds: int = Field(default=5, ge=1)
-    episodes: int = Field(default=20, ge=1)
+    seeds: int = Field(default=5, ge=1, le=MAX_EVAL_SEEDS)
+    episodes: int = Field(default=20, ge=1, le=MAX_EVAL_EPISODES)
     deterministic: bool = False
 
 

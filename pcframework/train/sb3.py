@@ -18,9 +18,11 @@ from pcframework.errors import ConfigError, RunDirError
 
 __all__ = [
     "ALGORITHMS",
+    "MAX_NETWORK_PARAMS",
     "algorithm_class",
     "build_algorithm",
     "build_vec_env",
+    "check_network_size",
     "load_algorithm",
     "resolve_hyperparams",
 ]
@@ -122,11 +124,64 @@ def build_algorithm(
     """
     cls = algorithm_class(algo)
     params = resolve_hyperparams(hyperparams)
+    check_network_size(params.get("policy_kwargs"), venv.observation_space)
     tb = _tensorboard_dir(tensorboard_log)
     try:
         return cls(policy, venv, seed=seed, verbose=0, device=device, tensorboard_log=tb, **params)
     except TypeError as exc:
         raise ConfigError(f"{algo} rejected a hyperparameter: {exc}") from None
+
+
+#: Largest network (weights of one MLP of the policy) a config may ask for: about 200 MB
+#: of float32, far above any tuned setting, so that a config from elsewhere cannot make a
+#: job allocate tens of gigabytes while the model is built.
+MAX_NETWORK_PARAMS = 50_000_000
+
+
+def _layer_lists(net_arch: Any) -> list[list[Any]]:
+    """The layer widths of each MLP in an SB3 ``net_arch`` (list, dict, or legacy mix)."""
+    if isinstance(net_arch, dict):
+        return [list(v) if isinstance(v, list | tuple) else [v] for v in net_arch.values()]
+    if isinstance(net_arch, list | tuple):
+        shared = [x for x in net_arch if not isinstance(x, dict)]
+        heads = [x for x in net_arch if isinstance(x, dict)]
+        if heads:
+            return [shared + lists for h in heads for lists in _layer_lists(h)]
+        return [shared]
+    return []
+
+
+def check_network_size(policy_kwargs: Any, observation_space: gym.Space) -> None:
+    """Refuse a ``policy_kwargs.net_arch`` whose networks would be too large to build.
+
+    Each MLP's weights are estimated from its widths, its first layer fed by the
+    flattened observation (an upper estimate for image policies, whose first layer
+    is fed by the CNN's features).
+
+    Raises:
+        ConfigError: A width is not a positive integer, or an MLP would have more
+            than :data:`MAX_NETWORK_PARAMS` weights.
+    """
+    if not isinstance(policy_kwargs, dict) or "net_arch" not in policy_kwargs:
+        return
+    try:
+        inputs = int(gym.spaces.flatdim(observation_space))
+    except Exception:  # noqa: BLE001 - a space without a flat size: count from the first layer
+        inputs = 1
+    for widths in _layer_lists(policy_kwargs["net_arch"]):
+        total, before = 0, inputs
+        for w in widths:
+            if type(w) is not int or not 0 < w <= MAX_NETWORK_PARAMS:
+                raise ConfigError(
+                    f"policy_kwargs.net_arch holds {str(w)[:40]!r}; layer widths are "
+                    "positive integers"
+                )
+            total, before = total + before * w, w
+        if total > MAX_NETWORK_PARAMS:
+            raise ConfigError(
+                f"policy_kwargs.net_arch {str(widths)[:80]} asks for a network of about "
+                f"{total:,} weights (limit {MAX_NETWORK_PARAMS:,}); use smaller layers"
+            )
 
 
 def _tensorboard_dir(path: Path | None) -> str | None:
@@ -252,6 +307,9 @@ def load_algorithm(
     aliases = getattr(cls, "policy_aliases", {})
     if policy not in aliases:
         raise ConfigError(f"unknown policy {policy!r} for {algo}; use one of {', '.join(aliases)}")
+    check_network_size(
+        resolve_hyperparams(dict(hyperparams or {})).get("policy_kwargs"), observation_space
+    )
     try:
         with zipfile.ZipFile(path) as archive:
             infos = archive.infolist()

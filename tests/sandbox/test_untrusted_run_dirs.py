@@ -219,3 +219,58 @@ def test_a_ledger_with_junk_lines_loads(tmp_path):
     path = tmp_path / "ledger.jsonl"
     path.write_text('{"a": 1}\nnot json\n[1, 2]\n')
     assert Ledger(path).records == [{"a": 1}]
+
+
+@pytest.mark.parametrize(
+    "net_arch",
+    [
+        [100_000, 100_000],
+        {"pi": [64], "vf": [20_000, 20_000]},
+        [64, {"pi": [64], "qf": [10**4, 10**4]}],  # SB3's legacy form: shared layers, then heads
+    ],
+)
+def test_a_config_cannot_ask_for_a_network_too_large_to_build(net_arch):
+    """A foreign config.toml's policy_kwargs is refused before any weight is allocated."""
+    import gymnasium as gym
+
+    from pcframework.errors import ConfigError
+    from pcframework.train.sb3 import MAX_NETWORK_PARAMS, check_network_size
+
+    space = gym.spaces.Box(-1.0, 1.0, (25,))
+    with pytest.raises(ConfigError, match="use smaller layers") as info:
+        check_network_size({"net_arch": net_arch}, space)
+    assert "\n" not in str(info.value) and f"{MAX_NETWORK_PARAMS:,}" in str(info.value)
+    check_network_size({"net_arch": [256, 256, 256]}, space)  # the Fetch defaults build
+    with pytest.raises(ConfigError, match="positive integers"):
+        check_network_size({"net_arch": [64, -1]}, space)
+
+
+def test_pcf_eval_of_a_run_asking_for_a_huge_network_is_one_line(tmp_path, capsys):
+    """The same through ``pcf eval``: exit 2, one line, no model built."""
+    run = _run(tmp_path, '{"status": "ok", "env_steps": 5}')
+    (run / "config.toml").write_text(
+        'task = "minigrid/doorkey-5x5"\n'
+        "[training.hyperparams.policy_kwargs]\nnet_arch = [100000, 100000]\n"
+    )
+    (run / "selection.json").write_text(json.dumps({"selected": "c0"}))
+    (run / "programs").mkdir()
+    (run / "programs" / "c0.py").write_text(HEADER + "def progress(state):\n    return (0.0,)\n")
+    (run / "candidates" / "c0" / "model.zip").write_bytes(b"")  # never opened
+    err = _cli(["eval", str(run)], capsys)
+    assert "use smaller layers" in err, err
+
+
+@pytest.mark.parametrize(
+    ("section", "value"),
+    [("training", "n_envs = 100000"), ("eval", "seeds = 10000000"), ("eval", "episodes = 10**9")],
+)
+def test_a_config_cannot_ask_for_unbounded_envs_or_evaluation(tmp_path, section, value):
+    import tomllib
+
+    from pydantic import ValidationError
+
+    from pcframework.config import RunConfig
+
+    raw = f"[{section}]\n{value.replace('10**9', '1000000000')}\n"
+    with pytest.raises(ValidationError):
+        RunConfig.model_validate(tomllib.loads(raw))
