@@ -35,9 +35,6 @@ import importlib.resources
 import json
 import os
 import re
-import select
-import signal
-import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -325,7 +322,7 @@ def _render(env: jinja2.Environment, name: str, context: Mapping[str, Any]) -> s
             :data:`RENDER_TIMEOUT_S`, exhausts :data:`RENDER_MEMORY_MB` or renders
             more than :data:`MAX_RENDERED_CHARS` characters.
     """
-    from pcframework.program.child import limit_child, write_all
+    from pcframework.program.child import collect_child, limit_child, write_all
 
     read_fd, write_fd = os.pipe()
     pid = os.fork()
@@ -353,36 +350,14 @@ def _render(env: jinja2.Environment, name: str, context: Mapping[str, Any]) -> s
         finally:
             os._exit(code)
     os.close(write_fd)
-    chunks: list[bytes] = []
-    deadline = time.monotonic() + RENDER_TIMEOUT_S
-    timed_out = False
-    try:
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                timed_out = True
-                break
-            ready, _, _ = select.select([read_fd], [], [], left)
-            if ready:
-                chunk = os.read(read_fd, 65536)
-                if not chunk:
-                    break
-                chunks.append(chunk)
-    finally:
-        os.close(read_fd)
-    if timed_out:
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-    _, status = os.waitpid(pid, 0)
-    if timed_out:
+    data, status, problem = collect_child(pid, read_fd, RENDER_TIMEOUT_S)
+    if problem == "timeout":
         raise PromptError(
             f"template {name!r} did not finish rendering within {RENDER_TIMEOUT_S:g} s; "
             "templates may not loop or compute much"
         )
     try:
-        reply = json.loads(b"".join(chunks).decode("utf-8"))
+        reply = json.loads(data.decode("utf-8"))
     except ValueError:
         reply = None
     if not isinstance(reply, dict):

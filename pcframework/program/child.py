@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import math
 import os
+import select
 import signal
+import time
 from typing import TYPE_CHECKING, Any
 
 from pcframework import errors
@@ -26,6 +28,7 @@ __all__ = [
     "ERROR_CLASSES",
     "MAX_REPLY",
     "call_reply",
+    "collect_child",
     "describe_status",
     "limit_child",
     "parse_results",
@@ -152,3 +155,53 @@ def call_reply(program: Program, state: Any, memory_mb: int) -> dict[str, Any]:
             "message": getattr(exc, "message", str(exc)),
             "line": getattr(exc, "line", None),
         }
+
+
+def collect_child(
+    pid: int, read_fd: int, timeout_s: float, max_bytes: int | None = None
+) -> tuple[bytes, int, str | None]:
+    """Read what a forked child writes to ``read_fd`` until it closes it, then reap the child.
+
+    Closes ``read_fd``. A child that runs past ``timeout_s`` or writes more than
+    ``max_bytes`` is killed (``SIGKILL``) before it is reaped.
+
+    Args:
+        pid: The child's process id.
+        read_fd: The read end of the child's pipe (the parent's write end closed).
+        timeout_s: Wall-clock seconds the child has to finish writing.
+        max_bytes: The most the child may write, or ``None``.
+
+    Returns:
+        ``(data, status, problem)``: what it wrote, its wait status, and ``None``,
+        ``"timeout"`` or ``"oversized"``.
+    """
+    chunks: list[bytes] = []
+    size = 0
+    problem: str | None = None
+    deadline = time.monotonic() + timeout_s
+    try:
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                problem = "timeout"
+                break
+            ready, _, _ = select.select([read_fd], [], [], left)
+            if not ready:
+                continue
+            chunk = os.read(read_fd, 65536)
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+            if max_bytes is not None and size > max_bytes:
+                problem = "oversized"
+                break
+    finally:
+        os.close(read_fd)
+    if problem is not None:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    _, status = os.waitpid(pid, 0)
+    return b"".join(chunks), status, problem

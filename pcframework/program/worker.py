@@ -16,9 +16,7 @@ from __future__ import annotations
 
 import json
 import os
-import select
 import signal
-import time
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -27,6 +25,7 @@ from pcframework.program.child import (
     ERROR_CLASSES,
     MAX_REPLY,
     call_reply,
+    collect_child,
     describe_status,
     limit_child,
     parse_results,
@@ -98,41 +97,13 @@ def run_isolated(
         finally:
             os._exit(code)
     os.close(write_fd)
-    chunks: list[bytes] = []
-    size = 0
-    deadline = time.monotonic() + timeout_s
-    timed_out = False
-    try:
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                timed_out = True
-                break
-            ready, _, _ = select.select([read_fd], [], [], left)
-            if not ready:
-                continue
-            chunk = os.read(read_fd, 65536)
-            if not chunk:
-                break
-            chunks.append(chunk)
-            size += len(chunk)
-            if size > MAX_REPLY:
-                timed_out = False
-                break
-    finally:
-        os.close(read_fd)
-    if timed_out or size > MAX_REPLY:
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-    _, status = os.waitpid(pid, 0)
-    if timed_out:
+    data, status, problem = collect_child(pid, read_fd, timeout_s, MAX_REPLY)
+    if problem == "timeout":
         raise ProgramCrashed(f"the program did not finish within {timeout_s:g} s (hang)")
-    if size > MAX_REPLY:
+    if problem == "oversized":
         raise ProgramCrashed("the worker sent an oversized reply")
     try:
-        reply = json.loads(b"".join(chunks).decode("utf-8")) if chunks else None
+        reply = json.loads(data.decode("utf-8")) if data else None
     except (ValueError, UnicodeDecodeError):
         reply = None
     if not isinstance(reply, dict):

@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from one_line_cli import one_line_error
 
 from pcframework.domain import reads
 from pcframework.errors import (
@@ -210,14 +211,7 @@ def _foreign_run(tmp_path: Path, state: dict, selection: dict | None = None) -> 
 
 
 def _cli(args: list[str], capsys) -> str:
-    from pcframework.cli import main
-
-    with pytest.raises(SystemExit) as info:
-        main(args)
-    assert info.value.code == 2
-    err = capsys.readouterr().err.strip()
-    assert err and "\n" not in err and "Traceback" not in err
-    return err
+    return one_line_error(args, capsys)
 
 
 def test_pcf_report_refuses_an_id_that_leaves_the_run(tmp_path, capsys):

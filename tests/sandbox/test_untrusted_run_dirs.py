@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from one_line_cli import one_line_error
 
 from pcframework.errors import RunDirError
 
@@ -32,14 +33,7 @@ def _run(tmp_path: Path, result: str | None = None) -> Path:
 
 
 def _cli(args: list[str], capsys) -> str:
-    from pcframework.cli import main
-
-    with pytest.raises(SystemExit) as info:
-        main(args)
-    assert info.value.code == 2
-    err = capsys.readouterr().err.strip()
-    assert err and "\n" not in err and "Traceback" not in err
-    return err
+    return one_line_error(args, capsys)
 
 
 @pytest.mark.parametrize(
