@@ -322,35 +322,27 @@ def _render(env: jinja2.Environment, name: str, context: Mapping[str, Any]) -> s
             :data:`RENDER_TIMEOUT_S`, exhausts :data:`RENDER_MEMORY_MB` or renders
             more than :data:`MAX_RENDERED_CHARS` characters.
     """
-    from pcframework.program.child import collect_child, limit_child, write_all
+    from pcframework.program.child import limit_child, run_forked, write_all
 
-    read_fd, write_fd = os.pipe()
-    pid = os.fork()
-    if pid == 0:  # pragma: no cover - runs in the child
-        code = 0
+    def child(write_fd: int) -> None:
+        limit_child(RENDER_MEMORY_MB, RENDER_TIMEOUT_S + 1)
         try:
-            os.close(read_fd)
-            limit_child(RENDER_MEMORY_MB, RENDER_TIMEOUT_S + 1)
-            try:
-                reply = {"text": _render_here(env, name, context)}
-            except PromptError as exc:
-                reply = {"error": str(exc)}
-            except Exception as exc:  # noqa: BLE001 - any failure is the template's
-                where = _template_file(exc) or name
-                reply = {
-                    "error": f"template {where} failed while rendering "
-                    f"({type(exc).__name__}); templates may only format the values they are given"
-                }
-            if len(reply.get("text", "")) > MAX_RENDERED_CHARS:
-                reply = {"error": f"template {name!r} renders more than {MAX_RENDERED_CHARS} "
-                         "characters"}  # fmt: skip
-            write_all(write_fd, json.dumps(reply).encode("utf-8"))
-        except BaseException:  # noqa: BLE001 - the child must never return into the caller
-            code = 3
-        finally:
-            os._exit(code)
-    os.close(write_fd)
-    data, status, problem = collect_child(pid, read_fd, RENDER_TIMEOUT_S)
+            reply = {"text": _render_here(env, name, context)}
+        except PromptError as exc:
+            reply = {"error": str(exc)}
+        except Exception as exc:  # noqa: BLE001 - any failure is the template's
+            where = _template_file(exc) or name
+            reply = {
+                "error": f"template {where} failed while rendering "
+                f"({type(exc).__name__}); templates may only format the values they are given"
+            }
+        if len(reply.get("text", "")) > MAX_RENDERED_CHARS:
+            reply = {
+                "error": f"template {name!r} renders more than {MAX_RENDERED_CHARS} characters"
+            }
+        write_all(write_fd, json.dumps(reply).encode("utf-8"))
+
+    data, status, problem = run_forked(child, RENDER_TIMEOUT_S)
     if problem == "timeout":
         raise PromptError(
             f"template {name!r} did not finish rendering within {RENDER_TIMEOUT_S:g} s; "

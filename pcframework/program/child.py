@@ -16,6 +16,7 @@ import os
 import select
 import signal
 import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from pcframework import errors
@@ -28,7 +29,7 @@ __all__ = [
     "ERROR_CLASSES",
     "MAX_REPLY",
     "call_reply",
-    "collect_child",
+    "run_forked",
     "describe_status",
     "limit_child",
     "parse_results",
@@ -157,17 +158,18 @@ def call_reply(program: Program, state: Any, memory_mb: int) -> dict[str, Any]:
         }
 
 
-def collect_child(
-    pid: int, read_fd: int, timeout_s: float, max_bytes: int | None = None
+def run_forked(
+    child: Callable[[int], None], timeout_s: float, max_bytes: int | None = None
 ) -> tuple[bytes, int, str | None]:
-    """Read what a forked child writes to ``read_fd`` until it closes it, then reap the child.
+    """Run ``child(write_fd)`` in a forked process and read what it writes, within limits.
 
-    Closes ``read_fd``. A child that runs past ``timeout_s`` or writes more than
-    ``max_bytes`` is killed (``SIGKILL``) before it is reaped.
+    The child must never return into the caller: whatever ``child`` does, the forked
+    process exits (status 3 if it raised). A child that runs past ``timeout_s`` or
+    writes more than ``max_bytes`` is killed (``SIGKILL``) before it is reaped.
 
     Args:
-        pid: The child's process id.
-        read_fd: The read end of the child's pipe (the parent's write end closed).
+        child: Runs in the forked process; writes its reply to the file descriptor
+            it is given, then returns.
         timeout_s: Wall-clock seconds the child has to finish writing.
         max_bytes: The most the child may write, or ``None``.
 
@@ -175,6 +177,25 @@ def collect_child(
         ``(data, status, problem)``: what it wrote, its wait status, and ``None``,
         ``"timeout"`` or ``"oversized"``.
     """
+    read_fd, write_fd = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # pragma: no cover - runs in the child
+        code = 0
+        try:
+            os.close(read_fd)
+            child(write_fd)
+        except BaseException:  # noqa: BLE001 - the child must never return into the caller
+            code = 3
+        finally:
+            os._exit(code)
+    os.close(write_fd)
+    return _collect(pid, read_fd, timeout_s, max_bytes)
+
+
+def _collect(
+    pid: int, read_fd: int, timeout_s: float, max_bytes: int | None
+) -> tuple[bytes, int, str | None]:
+    """Read what the child writes to ``read_fd`` until it closes it; close it; reap the child."""
     chunks: list[bytes] = []
     size = 0
     problem: str | None = None

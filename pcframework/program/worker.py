@@ -15,7 +15,6 @@ job is :class:`pcframework.program.guarded.GuardedProgram`.
 from __future__ import annotations
 
 import json
-import os
 import signal
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
@@ -25,10 +24,10 @@ from pcframework.program.child import (
     ERROR_CLASSES,
     MAX_REPLY,
     call_reply,
-    collect_child,
     describe_status,
     limit_child,
     parse_results,
+    run_forked,
     write_all,
 )
 
@@ -85,19 +84,11 @@ def run_isolated(
     """
     if not states:
         return []
-    read_fd, write_fd = os.pipe()
-    pid = os.fork()
-    if pid == 0:  # pragma: no cover - runs in the child
-        code = 0
-        try:
-            os.close(read_fd)
-            _child(program, states, write_fd, memory_mb, timeout_s + 1)
-        except BaseException:  # noqa: BLE001 - the child must never return into the caller
-            code = 3
-        finally:
-            os._exit(code)
-    os.close(write_fd)
-    data, status, problem = collect_child(pid, read_fd, timeout_s, MAX_REPLY)
+    data, status, problem = run_forked(
+        lambda write_fd: _child(program, states, write_fd, memory_mb, timeout_s + 1),
+        timeout_s,
+        MAX_REPLY,
+    )
     if problem == "timeout":
         raise ProgramCrashed(f"the program did not finish within {timeout_s:g} s (hang)")
     if problem == "oversized":
