@@ -172,7 +172,14 @@ def run(
     task_obj = get_task(task if isinstance(task, Task) else config.task)
     domain = domain_of(task_obj)
     _check_baselines(config.baselines)
-    run_reward(config, task_obj).resolved()  # validates the preset
+    main_reward = run_reward(config, task_obj)
+    if not main_reward.resolved().uses_program:  # resolved() validates the preset too
+        preset = main_reward.preset or "the reward"
+        raise ConfigError(
+            f"reward {preset!r} trains no program candidate, and pcf run compares programs; "
+            f"train it alone with `pcf train {task_obj.name} --reward {preset}`, or keep a "
+            f"program reward and add `--baselines {preset}`"
+        )
     if rd is None:
         rd = RunDir.create(config.out, task_obj.name)
         write_text(rd.config_path, dump_config(config))

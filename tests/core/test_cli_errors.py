@@ -140,3 +140,15 @@ def test_help_and_listings_exit_zero_under_cli_runner():
     assert result.exit_code == 0
     result = CliRunner().invoke(app, ["--help"])
     assert result.exit_code == 0 and "Usage" in result.stdout
+
+
+def test_pcf_run_with_a_program_free_reward_says_how_to_train_it(capsys):
+    """`pcf run --reward sparse` trained nothing and reported nulls; now one line, exit 2."""
+    from pcframework.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main(["run", "minigrid/doorkey-5x5", "--reward", "sparse", "--steps", "64"])
+    assert info.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "pcf train minigrid/doorkey-5x5 --reward sparse" in err
+    assert "--baselines sparse" in err
