@@ -40,6 +40,9 @@ Configurations:
 - ``wrapper+guarded:<reply>``: as ``pcf run`` calls it: memoized, and every miss in the
   job's guarded worker process (``pcframework.program.guarded.GuardedProgram``), each
   call sent as its env steps and the replies collected after the last env's step.
+- ``wrapper+guarded-preempt:<reply>``: the same with the worker under the job's own
+  scheduling policy instead of ``SCHED_BATCH`` (what ``pcf run`` did before): on a busy
+  core, sending a miss hands the core to the worker until it has computed.
 - ``wrapper+guarded-batch:<reply>``: the same with nothing sent ahead: the misses of a
   vectorized step go to the worker in one request after the last env's step, and the
   job waits for the worker's whole computation (what ``pcf run`` did before).
@@ -58,6 +61,7 @@ Run::
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import random
 import statistics
@@ -153,6 +157,20 @@ def _batch_only_guard(program: Any) -> Any:
     return BatchOnlyGuard(program)
 
 
+def _preempting_guard(program: Any) -> Any:
+    """A guarded worker under the job's own scheduling policy (not ``SCHED_BATCH``).
+
+    What ``pcf run`` did before the worker ran as a batch task: on a busy core the
+    job's write of a request hands the core to the worker at once.
+    """
+    from pcframework.program.guarded import GuardedProgram
+
+    class PreemptingGuard(GuardedProgram):
+        worker_policy = None
+
+    return PreemptingGuard(program)
+
+
 def minigrid_suite(reply_names: list[str]) -> Suite:
     """DoorKey-8x8: plain, the stand-in, and each named reference reply in the sandbox."""
     make = None
@@ -198,7 +216,11 @@ def minigrid_suite(reply_names: list[str]) -> Suite:
                 "factory",
             )
             # what pcf run does now: memoized, misses in the job's guarded worker
-            for label, guard in (("guarded", GuardedProgram), ("guarded-batch", _batch_only_guard)):
+            for label, guard in (
+                ("guarded", GuardedProgram),
+                ("guarded-preempt", _preempting_guard),
+                ("guarded-batch", _batch_only_guard),
+            ):
                 configs[f"wrapper+{label}:{wanted}"] = (
                     lambda domain=domain, task=task, program=program, guard=guard: ProgressOf(
                         domain, task, guard(program), memoize=True
@@ -358,6 +380,9 @@ def time_chunk(model: Any, steps: int) -> tuple[float, float]:
     held the core.
     """
     before = model.num_timesteps
+    # one process holds every configuration's model: a full collection now keeps one
+    # configuration's garbage from being collected (and timed) in another's chunk
+    gc.collect()
     cpu0, wall0 = cpu_time(), time.perf_counter()
     model.learn(total_timesteps=steps, reset_num_timesteps=False)
     cpu, wall = cpu_time() - cpu0, time.perf_counter() - wall0
@@ -603,6 +628,11 @@ def fetch_suite(reply: str) -> Suite | None:
             ),
             f"wrapper+guarded:{reply}": (
                 lambda: ProgressOf(domain, task, GuardedProgram(program), memoize=True),
+                variables,
+                "factory",
+            ),
+            f"wrapper+guarded-preempt:{reply}": (
+                lambda: ProgressOf(domain, task, _preempting_guard(program), memoize=True),
                 variables,
                 "factory",
             ),

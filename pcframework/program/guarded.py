@@ -64,7 +64,14 @@ class _StateUnpickler(pickle.Unpickler):
         raise pickle.UnpicklingError(f"a state may not hold {module}.{name}")
 
 
-def _serve(program: Program, requests: int, replies: int, memory_mb: int, timeout_s: float) -> None:
+def _serve(
+    program: Program,
+    requests: int,
+    replies: int,
+    memory_mb: int,
+    timeout_s: float,
+    policy: int | None,
+) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     # each call runs under its own wall-clock alarm: SIGALRM's default action ends the
     # worker even inside a C call, and the parent reports the broken limit
@@ -75,6 +82,8 @@ def _serve(program: Program, requests: int, replies: int, memory_mb: int, timeou
     if faulthandler.is_enabled():
         faulthandler.disable()
     limit_child(memory_mb, None)
+    if policy is not None:
+        _set_policy(policy)
     while True:
         header = read_exact(requests, 4)
         if not header:  # the job closed the pipe or died: nothing more to do
@@ -94,6 +103,14 @@ def _serve(program: Program, requests: int, replies: int, memory_mb: int, timeou
             signal.setitimer(signal.ITIMER_REAL, 0)
         out = _encode_reply(reply)
         write_all(replies, len(out).to_bytes(4, "little") + out)
+
+
+def _set_policy(policy: int) -> None:
+    """Run this worker under the scheduling ``policy`` (see ``GuardedProgram.worker_policy``)."""
+    try:
+        os.sched_setscheduler(0, policy, os.sched_param(0))
+    except (AttributeError, OSError):  # not Linux, or refused: a slower job, nothing worse
+        pass
 
 
 # A reply is b"F" + count, width (uint32) + count x width float64 when every call of the
@@ -159,6 +176,15 @@ class GuardedProgram:
         memory_mb: Address space the worker may add to what it inherits.
     """
 
+    #: The worker's scheduling policy: ``SCHED_BATCH`` (where the OS has it), so that a
+    #: request wakes the worker without preempting the job. On a busy core the kernel
+    #: otherwise switches to the worker the moment the job's write wakes it, and the job
+    #: waits out the whole call inside ``os.write`` (measured on 2 loaded cores: a
+    #: 668-byte request took 258 us median to write, 20 us under ``SCHED_BATCH``). A
+    #: batch task still runs at once on an idle core, and otherwise when the job waits
+    #: for its reply. ``None`` keeps the policy the job has.
+    worker_policy: int | None = getattr(os, "SCHED_BATCH", None)
+
     def __init__(
         self,
         program: Program,
@@ -190,7 +216,14 @@ class GuardedProgram:
                 os.closerange(3, low)
                 os.closerange(low + 1, high)
                 os.closerange(high + 1, 1 << 20)
-                _serve(program, req_read, rep_write, self.memory_mb, self.call_timeout_s)
+                _serve(
+                    program,
+                    req_read,
+                    rep_write,
+                    self.memory_mb,
+                    self.call_timeout_s,
+                    self.worker_policy,
+                )
             except BaseException:  # noqa: BLE001 - the child must never return into the caller
                 code = 3
             finally:

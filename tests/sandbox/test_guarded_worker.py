@@ -178,3 +178,26 @@ def test_the_worker_holds_no_file_of_the_job_but_its_two_pipes(tmp_path):
             assert len([f for f in fds if f > 2]) == 2
         finally:
             guarded.close()
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="SCHED_BATCH is Linux's")
+def test_the_worker_runs_as_a_batch_task_and_the_job_keeps_its_policy():
+    # a request must wake the worker without preempting the job (see worker_policy)
+    job_policy = os.sched_getscheduler(0)
+    guarded = _guarded()
+    try:
+        assert guarded(_state(1)) == guarded.program.call_in_process(_state(1))
+        assert os.sched_getscheduler(guarded._pid) == os.SCHED_BATCH
+        assert os.sched_getscheduler(0) == job_policy
+    finally:
+        guarded.close()
+
+    class SamePolicy(GuardedProgram):
+        worker_policy = None
+
+    same = SamePolicy(compile_program(SOURCE, {"bomb": _bomb("none", 0)}))
+    try:
+        assert same(_state(2)) == same.program.call_in_process(_state(2))
+        assert os.sched_getscheduler(same._pid) == job_policy
+    finally:
+        same.close()
