@@ -307,9 +307,8 @@ def load_algorithm(
     aliases = getattr(cls, "policy_aliases", {})
     if policy not in aliases:
         raise ConfigError(f"unknown policy {policy!r} for {algo}; use one of {', '.join(aliases)}")
-    check_network_size(
-        resolve_hyperparams(dict(hyperparams or {})).get("policy_kwargs"), observation_space
-    )
+    params = resolve_hyperparams(dict(hyperparams or {}))
+    check_network_size(params.get("policy_kwargs"), observation_space)
     try:
         with zipfile.ZipFile(path) as archive:
             infos = archive.infolist()
@@ -338,7 +337,6 @@ def load_algorithm(
         ) from None
     if not isinstance(data, dict):
         raise RunDirError(f"{path}: its 'data' entry is not a JSON object")
-    params = resolve_hyperparams(dict(hyperparams or {}))
     signature = inspect.signature(cls.__init__).parameters
     known: dict[str, Any] = {
         "policy_class": aliases[policy],

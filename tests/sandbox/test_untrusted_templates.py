@@ -43,6 +43,8 @@ def _render(tmp_path, monkeypatch, write):
 @pytest.mark.parametrize("name", list(ATTACKS))
 def test_templates_that_hang_or_exhaust_memory_fail_in_one_line(tmp_path, monkeypatch, name):
     body, fragment = ATTACKS[name]
+    if fragment == "within":  # the same limit, shorter: the suite need not wait out 10 s
+        monkeypatch.setattr("pcframework.prompt.RENDER_TIMEOUT_S", 2.0)
     t0 = time.monotonic()
     with pytest.raises(PromptError) as info:
         _render(tmp_path, monkeypatch, lambda p: p.write_text(body))
