@@ -213,6 +213,8 @@ class TrainingConfig(_Model):
         hyperparams: Extra algorithm keyword arguments (merged over the task's).
         device: Torch device.
         torch_threads: ``torch.set_num_threads`` value for each training process.
+        normalize_obs: Normalize the policy's observations by running statistics
+            (:mod:`pcframework.train.normalize`); ``None`` uses the task's default.
     """
 
     algo: str | None = None
@@ -221,6 +223,7 @@ class TrainingConfig(_Model):
     hyperparams: dict[str, Any] = Field(default_factory=dict)
     device: str = "cpu"
     torch_threads: int = Field(default=1, ge=1)
+    normalize_obs: bool | None = None
 
 
 class SelectionConfig(_Model):

@@ -99,6 +99,8 @@ class TrainingDefaults(BaseModel):
         hyperparams: Extra keyword arguments for the algorithm constructor.
         lambda_bonus: Default bonus coefficient for this task.
         reward: Default reward settings (:class:`RewardDefaults`), under the user's.
+        normalize_obs: Normalize the policy's observations by running statistics
+            (``training.normalize_obs``).
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -110,6 +112,7 @@ class TrainingDefaults(BaseModel):
     hyperparams: dict[str, Any] = Field(default_factory=dict)
     lambda_bonus: float = Field(default=0.01, ge=0)
     reward: RewardDefaults = Field(default_factory=RewardDefaults)
+    normalize_obs: bool = False
 
 
 class Task(BaseModel):

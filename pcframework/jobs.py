@@ -215,6 +215,12 @@ def _train(job: JobSpec) -> dict[str, Any]:
     from pcframework.reward.wrappers import RewardVecEnvWrapper
     from pcframework.runs import read_json, read_jsonl, read_tracker_state, write_json
     from pcframework.train.callbacks import SuccessTracker, steps_to_success
+    from pcframework.train.normalize import (
+        OBS_STATS_FILE,
+        load_obs_stats,
+        normalize_observations,
+        save_obs_stats,
+    )
     from pcframework.train.replay import load_replay_buffer, save_replay_buffer
     from pcframework.train.sb3 import build_algorithm, build_vec_env, load_algorithm
 
@@ -240,6 +246,9 @@ def _train(job: JobSpec) -> dict[str, Any]:
         seed=job.seed,
     )
     venv = RewardVecEnvWrapper(venv, binning=binning, bonus=bonus, success_key=task.success_key)
+    # what the policy sees: the observations normalized (outside the reward stage), or as they are
+    normalizer = normalize_observations(venv) if job.training.normalize_obs else None
+    policy_env = normalizer if normalizer is not None else venv
 
     ckpt = out / "checkpoint"
     metrics = out / "metrics.jsonl"
@@ -249,14 +258,16 @@ def _train(job: JobSpec) -> dict[str, Any]:
             job.training.algo,
             ckpt / "model.zip",
             policy=job.training.policy,
-            observation_space=venv.observation_space,
-            action_space=venv.action_space,
+            observation_space=policy_env.observation_space,
+            action_space=policy_env.action_space,
             hyperparams=dict(job.training.hyperparams),
-            env=venv,
+            env=policy_env,
             device=job.training.device,
             tensorboard_log=out / "tb",
         )
         venv.load(ckpt / "reward_state.npz")
+        if normalizer is not None:
+            load_obs_stats(normalizer, ckpt / OBS_STATS_FILE)
         if (ckpt / "replay_buffer.npz").is_file():
             load_replay_buffer(model.replay_buffer, ckpt / "replay_buffer.npz")
         tracker_state = read_tracker_state(ckpt / "tracker.json")
@@ -265,7 +276,7 @@ def _train(job: JobSpec) -> dict[str, Any]:
         model = build_algorithm(
             job.training.algo,
             job.training.policy,
-            venv,
+            policy_env,
             seed=job.seed,
             hyperparams=dict(job.training.hyperparams),
             tensorboard_log=out / "tb",
@@ -316,6 +327,8 @@ def _train(job: JobSpec) -> dict[str, Any]:
         tmp.mkdir(exist_ok=True)
         model.save(tmp / "model.zip")
         venv.save(tmp / "reward_state.npz")
+        if normalizer is not None:
+            save_obs_stats(normalizer, tmp / OBS_STATS_FILE)
         if getattr(model, "replay_buffer", None) is not None:  # off-policy: resume with it
             save_replay_buffer(model.replay_buffer, tmp / "replay_buffer.npz")
         state = {
@@ -357,12 +370,14 @@ def _train(job: JobSpec) -> dict[str, Any]:
     save_checkpoint()
     model.save(out / "model.zip")
     venv.save(out / "reward_state.npz")
+    if normalizer is not None:
+        save_obs_stats(normalizer, out / OBS_STATS_FILE)
     if recorder is not None:
         recorder.write()
     curve = read_jsonl(metrics)
     stats = venv.stats(reset_window=False) if hasattr(venv, "stats") else {}
     per_rollout = [p["reward/mean_bonus"] for p in curve if "reward/mean_bonus" in p]
-    venv.close()
+    policy_env.close()
     result = {
         "status": "ok",
         "job_id": job.job_id,
@@ -418,8 +433,20 @@ def _evaluate(job: JobSpec) -> dict[str, Any]:
         device="cpu",
     )
     deterministic = job.deterministic
+    if job.training.normalize_obs:  # the statistics the policy was trained with, frozen
+        from pcframework.train.normalize import OBS_STATS_FILE, ObservationNormalizer
+
+        normalize = ObservationNormalizer(out / OBS_STATS_FILE, spaces[0])
+
+        def act(obs: Any) -> Any:
+            return model.predict(normalize(obs), deterministic=deterministic)[0]
+    else:
+
+        def act(obs: Any) -> Any:
+            return model.predict(obs, deterministic=deterministic)[0]
+
     result = evaluate_policy_success(
-        lambda obs: model.predict(obs, deterministic=deterministic)[0],
+        act,
         make,
         seeds=list(job.eval_seeds),
         episodes=job.eval_episodes,

@@ -75,6 +75,7 @@ class TrainingSettings(BaseModel):
         hyperparams: Algorithm keyword arguments (the user's over the task's).
         device: Torch device.
         torch_threads: ``torch.set_num_threads`` value of each job's process.
+        normalize_obs: Normalize the policy's observations by running statistics.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -86,6 +87,7 @@ class TrainingSettings(BaseModel):
     hyperparams: dict[str, Any] = Field(default_factory=dict)
     device: str = "cpu"
     torch_threads: int = Field(default=1, ge=1)
+    normalize_obs: bool = False
 
 
 class JobSpec(BaseModel):
@@ -205,6 +207,7 @@ def training_settings(config: RunConfig, task: Task) -> TrainingSettings:
         hyperparams=hyper,
         device=t.device,
         torch_threads=t.torch_threads,
+        normalize_obs=d.normalize_obs if t.normalize_obs is None else t.normalize_obs,
     )
 
 
