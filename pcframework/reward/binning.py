@@ -328,6 +328,15 @@ class StagedBinning(_NormalizedBinning[_StagedParams]):
         """Keys of all stages plus one "all finished" key."""
         return int(self.offsets[-1]) + 1
 
+    def state_dict(self) -> dict[str, Any]:
+        """The normalization statistics, and the key layout for the diagnosis.
+
+        ``stage_offsets`` (the first key of each stage and of "all finished") lets
+        :func:`pcframework.train.diagnose.diagnose` tell from the saved count table
+        how often each stage was reached; it is not read back on load.
+        """
+        return {**super().state_dict(), "stage_offsets": self.offsets.copy()}
+
     def _key_of(self, u: np.ndarray) -> np.ndarray:
         unfinished = (u < self.threshold).astype(np.int64) @ self._member  # (m, S)
         open_stage = unfinished > 0

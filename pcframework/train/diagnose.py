@@ -38,6 +38,7 @@ from pcframework.train.callbacks import MIN_EPISODES
 __all__ = [
     "CURVE_POINTS",
     "FLAT_TOLERANCE",
+    "RARE_STAGE",
     "STALLED_BELOW",
     "diagnose",
     "findings",
@@ -52,6 +53,9 @@ FLAT_TOLERANCE = 0.05
 
 CURVE_POINTS = 40
 """At most this many points of the success curve are kept in the diagnosis."""
+
+RARE_STAGE = 0.001
+"""A stage reached on fewer than this share of the counted steps is reported."""
 
 
 def _num(x: Any) -> float | None:
@@ -305,16 +309,47 @@ def _count_part(job: Path) -> tuple[dict[str, Any], dict[str, str]]:
         path = job / "checkpoint" / "reward_state.npz"
     if not path.is_file():
         return {}, {"count_table": "the job wrote no reward_state.npz"}
+    wanted = ("bonus/counts/", _STAGE_OFFSETS)
     try:
         check_npz(path)
         with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files if k.startswith("bonus/counts/")}
+            arrays = {k: data[k] for k in data.files if k.startswith(wanted)}
     except Exception as exc:  # noqa: BLE001 - an unreadable file is a reason, not a crash
         return {}, {"count_table": f"reward_state.npz is not readable ({type(exc).__name__})"}
     keys, counts = arrays.get("bonus/counts/keys"), arrays.get("bonus/counts/counts")
     if keys is None or counts is None:
         return {}, {"count_table": "the reward keeps no count table (its bonus counts nothing)"}
-    return {"count_table": {"distinct_keys": int(keys.size), "visits": int(counts.sum())}}, {}
+    if keys.shape != counts.shape or keys.ndim != 1 or not _integers(keys, counts):
+        return {}, {"count_table": "reward_state.npz holds a malformed count table"}
+    table: dict[str, Any] = {"distinct_keys": int(keys.size), "visits": int(counts.sum())}
+    why: dict[str, str] = {}
+    offsets = arrays.get(_STAGE_OFFSETS)
+    if offsets is None:
+        why["count_table.stage_visits"] = "the binning has no stages (or the file predates them)"
+    elif (
+        offsets.ndim != 1
+        or offsets.size < 2
+        or not _integers(offsets)
+        or offsets[0] != 0
+        or np.any(np.diff(offsets) <= 0)
+    ):
+        why["count_table.stage_visits"] = "reward_state.npz holds a malformed stage layout"
+    else:
+        # a key's stage is the last offset at or below it; the key after the last stage's
+        # keys (offsets[-1]) means "every stage finished"
+        stage = np.searchsorted(offsets, keys, side="right") - 1
+        visits = np.bincount(
+            np.clip(stage, 0, offsets.size - 1), weights=counts, minlength=offsets.size
+        )
+        table["stage_visits"] = [int(v) for v in visits]
+    return {"count_table": table}, why
+
+
+_STAGE_OFFSETS = "binning/stage_offsets"
+
+
+def _integers(*arrays: np.ndarray) -> bool:
+    return all(a.dtype.kind in "iu" and (a.size == 0 or a.min() >= 0) for a in arrays)
 
 
 def diagnose(run_dir: str | Path, job_id: str, *, group: str = "candidates") -> dict[str, Any]:
@@ -463,6 +498,23 @@ def findings(diag: dict[str, Any]) -> list[str]:
                 f"Stage {st['stage']} ({', '.join(st['judged_by'])} at their goal end) was never "
                 "completed."
             )
+    table = diag.get("count_table") or {}
+    visits = table.get("stage_visits")
+    if visits and table.get("visits"):
+        total = table["visits"]
+        for k in range(1, len(visits)):
+            reached = sum(visits[k:])
+            if reached < RARE_STAGE * total:
+                what = f"Stage {k}" if k < len(visits) - 1 else "The end of the last stage"
+                lines.append(
+                    f"{what} was reached on {reached:,} of {total:,} counted steps "
+                    f"({reached / total:.3%}), so the count bonus could pay for little beyond "
+                    f"stage {k - 1}. A stage is finished when its variables reach "
+                    "reward.binning_params.done_threshold (default 1.0: the best value seen "
+                    "so far); a continuous variable rarely matches its record, so lower it "
+                    "(for example 0.8)."
+                )
+                break
     b = diag.get("bonus") or {}
     if b.get("share_of_return") is not None:
         lines.append(

@@ -265,3 +265,63 @@ def test_a_job_still_training_is_diagnosed_from_its_checkpoint(tmp_path):
     assert training["variables"] == finished["variables"] and training["variables"]
     assert training["stages"] == finished["stages"]
     assert training["count_table"] == finished["count_table"] == {"distinct_keys": 3, "visits": 8}
+
+
+def test_stage_visits_from_the_count_table_and_the_saved_layout(tmp_path):
+    from pcframework.reward import build_reward_stage
+
+    variables = [
+        {"name": "grip", "direction": "decreasing", "stage": 0},
+        {"name": "block", "direction": "decreasing", "stage": 1},
+    ]
+    binning, _ = build_reward_stage(
+        "staged", "inverse-sqrt", coef=1.0, variables=variables, observation_space=None, n_envs=1
+    )
+    # stage 0: 10 bins (keys 0-9), stage 1: 20 bins (keys 10-29), key 30: both finished
+    offsets = binning.state_dict()["stage_offsets"]
+    assert offsets.tolist() == [0, 10, 30]
+    run = write_run(tmp_path, _trace(), METRICS, {"status": "ok", "env_steps": 4000})
+    job = run / "candidates" / "c0"
+    np.savez(
+        job / "reward_state.npz",
+        **{
+            "bonus/counts/keys": np.array([0, 4, 9, 10, 21]),
+            "bonus/counts/counts": np.array([250_000, 40_000, 9_970, 28, 2]),
+            "binning/stage_offsets": offsets,
+        },
+    )
+    d = diagnose(run, "c0")
+    # stage 0 holds 250,000 + 40,000 + 9,970; stage 1 holds 28 + 2; none finished both
+    assert d["count_table"] == {
+        "distinct_keys": 5,
+        "visits": 300_000,
+        "stage_visits": [299_970, 30, 0],
+    }
+    text = " ".join(findings(d))
+    assert "Stage 1 was reached on 30 of 300,000 counted steps (0.010%)" in text
+    assert "done_threshold" in text
+    # a stage reached often enough is not reported
+    np.savez(
+        job / "reward_state.npz",
+        **{
+            "bonus/counts/keys": np.array([0, 10, 30]),
+            "bonus/counts/counts": np.array([900, 90, 10]),
+            "binning/stage_offsets": offsets,
+        },
+    )
+    d = diagnose(run, "c0")
+    assert d["count_table"]["stage_visits"] == [900, 90, 10]
+    assert "counted steps" not in " ".join(findings(d))
+    # a layout from elsewhere that does not make sense is a reason, not a crash
+    for bad in (np.array([0, 10, 5]), np.array([3, 10]), np.array([0.0, 10.0]), np.array([0])):
+        np.savez(
+            job / "reward_state.npz",
+            **{
+                "bonus/counts/keys": np.array([0, 10]),
+                "bonus/counts/counts": np.array([5, 5]),
+                "binning/stage_offsets": bad,
+            },
+        )
+        d = diagnose(run, "c0")
+        assert "stage_visits" not in d["count_table"]
+        assert "malformed stage layout" in d["unavailable"]["count_table.stage_visits"]
