@@ -18,10 +18,12 @@ from pcframework.errors import ConfigError, RunDirError
 
 __all__ = [
     "ALGORITHMS",
+    "MAX_BUFFER_BYTES",
     "MAX_NETWORK_PARAMS",
     "algorithm_class",
     "build_algorithm",
     "build_vec_env",
+    "check_buffer_size",
     "check_network_size",
     "load_algorithm",
     "resolve_hyperparams",
@@ -125,6 +127,7 @@ def build_algorithm(
     cls = algorithm_class(algo)
     params = resolve_hyperparams(hyperparams)
     check_network_size(params.get("policy_kwargs"), venv.observation_space)
+    check_buffer_size(cls, params, venv.observation_space, venv.num_envs)
     tb = _tensorboard_dir(tensorboard_log)
     try:
         return cls(policy, venv, seed=seed, verbose=0, device=device, tensorboard_log=tb, **params)
@@ -181,6 +184,55 @@ def check_network_size(policy_kwargs: Any, observation_space: gym.Space) -> None
             raise ConfigError(
                 f"policy_kwargs.net_arch {str(widths)[:80]} asks for a network of about "
                 f"{total:,} weights (limit {MAX_NETWORK_PARAMS:,}); use smaller layers"
+            )
+
+
+#: Largest experience buffer (rollout or replay) a config may ask for, in bytes of
+#: observations: far above the tuned settings (FetchPush's 1M-transition replay buffer is
+#: about 0.5 GB), so that a config from elsewhere cannot make a job fill all memory.
+MAX_BUFFER_BYTES = 16 * 2**30
+
+
+def _item_bytes(space: gym.Space) -> int:
+    """Bytes of one observation of ``space`` as SB3's buffers store it."""
+    if isinstance(space, gym.spaces.Dict):
+        return sum(_item_bytes(s) for s in space.spaces.values())
+    try:
+        size = int(gym.spaces.flatdim(space))
+    except Exception:  # noqa: BLE001 - a space without a flat size: count one entry
+        size = 1
+    itemsize = getattr(getattr(space, "dtype", None), "itemsize", None) or 8
+    return size * int(itemsize)
+
+
+def check_buffer_size(
+    cls: type[BaseAlgorithm], params: dict[str, Any], observation_space: gym.Space, n_envs: int
+) -> None:
+    """Refuse rollout or replay buffer settings whose observations alone would pass the limit.
+
+    On-policy algorithms keep ``n_steps`` x ``n_envs`` observations, off-policy ones
+    ``buffer_size`` observations and as many next observations (SB3 allocates them
+    lazily and fills them as training goes, so too large a buffer fails late, when
+    memory runs out, not when it is built).
+
+    Raises:
+        ConfigError: ``n_steps`` or ``buffer_size`` is not a positive integer, or the
+            buffer's observations would take more than :data:`MAX_BUFFER_BYTES`.
+    """
+    import inspect
+
+    signature = inspect.signature(cls.__init__).parameters
+    for name, copies in (("n_steps", n_envs), ("buffer_size", 2)):
+        if name not in signature:
+            continue
+        value = params.get(name, signature[name].default)
+        if type(value) is not int or value <= 0:
+            raise ConfigError(f"{name} = {str(value)[:40]!r}; it must be a positive integer")
+        need = value * copies * _item_bytes(observation_space)
+        if need > MAX_BUFFER_BYTES:
+            raise ConfigError(
+                f"{name} = {value:,} asks for about {need / 2**30:,.1f} GiB of stored "
+                f"observations (limit {MAX_BUFFER_BYTES // 2**30} GiB); use a smaller {name}"
             )
 
 
@@ -309,6 +361,7 @@ def load_algorithm(
         raise ConfigError(f"unknown policy {policy!r} for {algo}; use one of {', '.join(aliases)}")
     params = resolve_hyperparams(dict(hyperparams or {}))
     check_network_size(params.get("policy_kwargs"), observation_space)
+    check_buffer_size(cls, params, observation_space, env.num_envs if env is not None else 1)
     try:
         with zipfile.ZipFile(path) as archive:
             infos = archive.infolist()

@@ -255,6 +255,55 @@ def test_pcf_eval_of_a_run_asking_for_a_huge_network_is_one_line(tmp_path, capsy
 
 
 @pytest.mark.parametrize(
+    ("algo", "params", "n_envs", "fragment"),
+    [
+        ("SAC", {"buffer_size": 10**9}, 1, "buffer_size = 1,000,000,000 asks for about"),
+        ("PPO", {"n_steps": 10**8}, 8, "n_steps = 100,000,000 asks for about"),
+        ("DQN", {"buffer_size": 0}, 1, "must be a positive integer"),
+        ("PPO", {"n_steps": "2048"}, 1, "must be a positive integer"),
+    ],
+)
+def test_a_config_cannot_ask_for_a_buffer_that_fills_memory(
+    tmp_path, algo, params, n_envs, fragment
+):
+    """A foreign config.toml's buffer sizes are refused before any buffer is allocated.
+
+    SB3 allocates buffers lazily, so an oversized one would fail only when training had
+    filled memory; here the estimate of its observations is checked first.
+    """
+    import gymnasium as gym
+
+    from pcframework.errors import ConfigError
+    from pcframework.train.sb3 import MAX_BUFFER_BYTES, algorithm_class, check_buffer_size
+
+    space = gym.spaces.Dict(
+        {k: gym.spaces.Box(-1.0, 1.0, (n,), np.float64) for k, n in (("o", 25), ("g", 3))}
+    )
+    with pytest.raises(ConfigError, match=fragment) as info:
+        check_buffer_size(algorithm_class(algo), params, space, n_envs)
+    assert "\n" not in str(info.value)
+    if "asks for" in fragment:
+        assert f"{MAX_BUFFER_BYTES // 2**30} GiB" in str(info.value)
+    # the task defaults build: FetchPush's 1M-transition replay buffer, PPO's rollouts
+    check_buffer_size(algorithm_class("SAC"), {"buffer_size": 1_000_000}, space, 8)
+    check_buffer_size(algorithm_class("PPO"), {}, space, 16)
+
+
+def test_pcf_eval_of_a_run_asking_for_a_huge_buffer_is_one_line(tmp_path, capsys):
+    """The same through ``pcf eval``: exit 2, one line, no model built."""
+    run = _run(tmp_path, '{"status": "ok", "env_steps": 5}')
+    (run / "config.toml").write_text(
+        'task = "minigrid/doorkey-5x5"\n[training.hyperparams]\nn_steps = 1000000000\n'
+    )
+    (run / "selection.json").write_text(json.dumps({"selected": "c0"}))
+    (run / "programs").mkdir()
+    (run / "programs" / "c0.py").write_text(HEADER + "def progress(state):\n    return (0.0,)\n")
+    (run / "candidates" / "c0" / "model.zip").write_bytes(b"")  # never opened
+    err = _cli(["eval", str(run)], capsys)
+    assert "use a smaller n_steps" in err, err
+
+
+@pytest.mark.parametrize(
     ("section", "value"),
     [("training", "n_envs = 100000"), ("eval", "seeds = 10000000"), ("eval", "episodes = 10**9")],
 )
