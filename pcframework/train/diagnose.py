@@ -328,7 +328,7 @@ def _count_part(job: Path) -> tuple[dict[str, Any], dict[str, str]]:
         why["count_table.stage_visits"] = "the binning has no stages (or the file predates them)"
     elif (
         offsets.ndim != 1
-        or offsets.size < 2
+        or not 2 <= offsets.size <= _MAX_STAGES + 1
         or not _integers(offsets)
         or offsets[0] != 0
         or np.any(np.diff(offsets) <= 0)
@@ -346,6 +346,7 @@ def _count_part(job: Path) -> tuple[dict[str, Any], dict[str, str]]:
 
 
 _STAGE_OFFSETS = "binning/stage_offsets"
+_MAX_STAGES = 1000  # a layout from elsewhere with more stages is refused, not tabulated
 
 
 def _integers(*arrays: np.ndarray) -> bool:

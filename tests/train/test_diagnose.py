@@ -313,7 +313,14 @@ def test_stage_visits_from_the_count_table_and_the_saved_layout(tmp_path):
     assert d["count_table"]["stage_visits"] == [900, 90, 10]
     assert "counted steps" not in " ".join(findings(d))
     # a layout from elsewhere that does not make sense is a reason, not a crash
-    for bad in (np.array([0, 10, 5]), np.array([3, 10]), np.array([0.0, 10.0]), np.array([0])):
+    huge = np.arange(0, 10**7, 3)  # a million stages: refused, not tabulated
+    for bad in (
+        np.array([0, 10, 5]),
+        np.array([3, 10]),
+        np.array([0.0, 10.0]),
+        np.array([0]),
+        huge,
+    ):
         np.savez(
             job / "reward_state.npz",
             **{
