@@ -106,6 +106,8 @@ def plan(config: RunConfig) -> dict[str, Any]:
         "eval_episodes_per_seed": config.eval.episodes,
         "n_envs": train.n_envs,
         "algo": train.algo,
+        "normalize_obs": train.normalize_obs,
+        "hyperparams": train.hyperparams,
         "reward": {
             "preset": run_reward(config, task).preset,
             "binning": reward.binning,

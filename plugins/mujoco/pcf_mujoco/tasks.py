@@ -9,16 +9,18 @@ away from the object.
 Training defaults are starting points, not tuned results: SAC with HER
 (goal relabelling, 4 "future" goals per transition) for the goal-conditioned
 Fetch and Shadow-hand tasks, PPO with an MLP for Adroit (its observations are
-flat vectors without a goal).
+flat vectors without a goal). FetchPush is the exception: its reward and
+training defaults are the configuration that learned in the manipulation
+campaign (:data:`FETCH_PUSH_REWARD`).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from pcframework.domain import Task, TrainingDefaults
+from pcframework.domain import RewardDefaults, Task, TrainingDefaults
 
-__all__ = ["ADROIT_HOLD_STEPS", "build_tasks"]
+__all__ = ["ADROIT_HOLD_STEPS", "FETCH_PUSH_REWARD", "build_tasks"]
 
 #: D4RL: an Adroit episode succeeds when the goal held on more than this many steps.
 ADROIT_HOLD_STEPS = {"door": 25, "hammer": 25, "relocate": 25, "pen": 20}
@@ -34,6 +36,20 @@ _HER: dict[str, Any] = {
     "learning_starts": 1000,
     "policy_kwargs": {"net_arch": [256, 256, 256]},
 }
+
+FETCH_PUSH_REWARD = RewardDefaults(
+    binning="staged",
+    coef=1.0,
+    binning_params={"staged": {"done_threshold": 0.8}},
+    bonus_params={"inverse-sqrt": {"scope": "global"}},
+    note=(
+        "staged binning (done_threshold 0.8), global counts, coef 1.0, SAC + HER with "
+        "BonusHerReplayBuffer on normalized observations: eval success 0.84 on 5 fresh seeds "
+        "at 100k env steps against 0.11 for HER alone in the same run; seed 0 only, "
+        "campaign run 8 (docs/benchmarks.md)"
+    ),
+)
+"""FetchPush's reward default: the one configuration that learned in the campaign."""
 
 _FETCH_NOTE = (
     "Episodes last 50 steps; success is judged at the final step only. The reward is "
@@ -54,14 +70,26 @@ _HAND_NOTE = (
 )
 
 
-def _her(total_steps: int, lambda_bonus: float = 0.01) -> TrainingDefaults:
+def _her(
+    total_steps: int,
+    lambda_bonus: float = 0.01,
+    *,
+    reward: RewardDefaults | None = None,
+    bonus_her: bool = False,
+    normalize_obs: bool = False,
+) -> TrainingDefaults:
+    hyperparams = dict(_HER)
+    if bonus_her:  # relabelled transitions keep the bonus their real one earned
+        hyperparams["replay_buffer_class"] = "BonusHerReplayBuffer"
     return TrainingDefaults(
         algo="SAC",
         policy="MultiInputPolicy",
-        hyperparams=_HER,
+        hyperparams=hyperparams,
         n_envs=8,
         total_steps=total_steps,
         lambda_bonus=lambda_bonus,
+        reward=reward or RewardDefaults(),
+        normalize_obs=normalize_obs,
     )
 
 
@@ -107,7 +135,8 @@ def build_tasks() -> list[Task]:
             env_id="FetchPush-v4",
             description="The Fetch robot's gripper is blocked closed. Push the block "
             "across the table until it lies within 0.05 m of the target position.",
-            training=_her(500_000),
+            # from the campaign's run 8 (FETCH_PUSH_REWARD.note)
+            training=_her(500_000, reward=FETCH_PUSH_REWARD, bonus_her=True, normalize_obs=True),
             prompt_notes=_FETCH_NOTE.format(extra=_FETCH_EXTRA["push"]),
         ),
         Task(

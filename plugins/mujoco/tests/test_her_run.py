@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+
 import pcframework as pcf
 from pcframework.config import RunConfig
 
@@ -42,3 +44,39 @@ def test_fetch_reach_run_evaluates_candidates_and_baselines(tmp_path):
         assert baseline["eval_success_mean"] is not None
     evals = json.loads((result.run_dir / "eval.json").read_text())["results"]
     assert all(r["status"] == "ok" for r in evals.values()), evals
+
+
+def test_fetch_push_trains_and_evaluates_with_its_measured_defaults(tmp_path):
+    """FetchPush's task defaults (staged binning at done_threshold 0.8, global counts,
+    BonusHerReplayBuffer, normalized observations) run end to end on a tiny budget."""
+    cfg = RunConfig.model_validate(
+        {
+            "task": "mujoco/fetch-push",
+            "out": str(tmp_path / "runs"),
+            "program": {"samples": 1, "probe_episodes": 1, "probe_steps": 8},
+            "eval": {"seeds": 1, "episodes": 2},
+            "selection": {"window_episodes": 4},
+            "training": {
+                "steps": 400,
+                "n_envs": 2,
+                # only the sizes shrink; every other setting is the task's
+                "hyperparams": {
+                    "buffer_size": 2000,
+                    "batch_size": 32,
+                    "learning_starts": 120,
+                    "policy_kwargs": {"net_arch": [32, 32]},
+                },
+            },
+        }
+    )
+    result = pcf.run(config=cfg)
+    run = result.run_dir
+    report = json.loads((run / "report.json").read_text())
+    assert report["selected"]["eval_success_mean"] is not None
+    stored = (run / "config.toml").read_text()
+    assert "normalize_obs" not in stored  # the defaults come from the task, not the config
+    c0 = run / "candidates" / "c0"
+    assert (c0 / "obs_stats.npz").is_file()
+    with np.load(c0 / "reward_state.npz", allow_pickle=False) as state:
+        assert str(state["meta/binning"]) == "staged"
+        assert state["binning/stage_offsets"].size >= 2

@@ -50,11 +50,23 @@ def test_training_defaults(domain: MujocoDomain) -> None:
             assert "replay_buffer_class" not in t.hyperparams
         else:
             assert (t.algo, t.policy) == ("SAC", "MultiInputPolicy")
-            assert t.hyperparams["replay_buffer_class"] == "HerReplayBuffer"
+            # FetchPush's defaults are the campaign's measured configuration
+            measured = task.id == "fetch-push"
+            buffer = "BonusHerReplayBuffer" if measured else "HerReplayBuffer"
+            assert t.hyperparams["replay_buffer_class"] == buffer
             assert t.hyperparams["replay_buffer_kwargs"] == {
                 "n_sampled_goal": 4,
                 "goal_selection_strategy": "future",
             }
+            assert t.normalize_obs is measured
+            if measured:
+                r = t.reward
+                assert (r.binning, r.coef) == ("staged", 1.0)
+                assert r.binning_params == {"staged": {"done_threshold": 0.8}}
+                assert r.bonus_params == {"inverse-sqrt": {"scope": "global"}}
+                assert "run 8" in r.note and "seed 0 only" in r.note
+            else:
+                assert t.reward == type(t.reward)()
 
 
 @pytest.mark.parametrize("task_id", TASK_IDS)
