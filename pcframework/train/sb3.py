@@ -421,10 +421,13 @@ def load_algorithm(
         elif key in _RUNTIME_STATE:
             custom[key] = None
         elif key == "lr_schedule":
-            from stable_baselines3.common.utils import get_schedule_fn
+            try:  # SB3 >= 2.6; get_schedule_fn warns there that it is deprecated
+                from stable_baselines3.common.utils import FloatSchedule as schedule
+            except ImportError:  # pragma: no cover - older SB3
+                from stable_baselines3.common.utils import get_schedule_fn as schedule
 
             rate = params.get("learning_rate", signature["learning_rate"].default)
-            custom[key] = get_schedule_fn(rate)  # _setup_model sets it again from learning_rate
+            custom[key] = schedule(rate)  # _setup_model sets it again from learning_rate
         elif key in _PLAIN_STATE and not serialized:
             if not _plain_json(value):
                 raise RunDirError(f"{path}: its entry {key!r} is not plain data")
