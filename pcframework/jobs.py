@@ -433,17 +433,15 @@ def _evaluate(job: JobSpec) -> dict[str, Any]:
         device="cpu",
     )
     deterministic = job.deterministic
+    normalize = None
     if job.training.normalize_obs:  # the statistics the policy was trained with, frozen
         from pcframework.train.normalize import OBS_STATS_FILE, ObservationNormalizer
 
         normalize = ObservationNormalizer(out / OBS_STATS_FILE, spaces[0])
 
-        def act(obs: Any) -> Any:
-            return model.predict(normalize(obs), deterministic=deterministic)[0]
-    else:
-
-        def act(obs: Any) -> Any:
-            return model.predict(obs, deterministic=deterministic)[0]
+    def act(obs: Any) -> Any:
+        seen = obs if normalize is None else normalize(obs)
+        return model.predict(seen, deterministic=deterministic)[0]
 
     result = evaluate_policy_success(
         act,

@@ -503,12 +503,13 @@ def findings(diag: dict[str, Any]) -> list[str]:
     visits = table.get("stage_visits")
     if visits and table.get("visits"):
         total = table["visits"]
-        for k in range(1, len(visits)):
+        # the stages after the first (the last entry, "every stage finished", is the goal
+        # itself: rare by nature)
+        for k in range(1, len(visits) - 1):
             reached = sum(visits[k:])
             if reached < RARE_STAGE * total:
-                what = f"Stage {k}" if k < len(visits) - 1 else "The end of the last stage"
                 lines.append(
-                    f"{what} was reached on {reached:,} of {total:,} counted steps "
+                    f"Stage {k} was reached on {reached:,} of {total:,} counted steps "
                     f"({reached / total:.3%}), so the count bonus could pay for little beyond "
                     f"stage {k - 1}. A stage is finished when its variables reach "
                     "reward.binning_params.done_threshold (default 1.0: the best value seen "

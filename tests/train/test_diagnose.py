@@ -332,3 +332,19 @@ def test_stage_visits_from_the_count_table_and_the_saved_layout(tmp_path):
         d = diagnose(run, "c0")
         assert "stage_visits" not in d["count_table"]
         assert "malformed stage layout" in d["unavailable"]["count_table.stage_visits"]
+
+
+def test_a_rare_end_of_the_last_stage_is_not_a_finding(tmp_path):
+    # one stage: keys 0-9, key 10 "finished"; reaching the goal is rare by nature
+    run = write_run(tmp_path, _trace(), METRICS, {"status": "ok", "env_steps": 4000})
+    np.savez(
+        run / "candidates" / "c0" / "reward_state.npz",
+        **{
+            "bonus/counts/keys": np.array([0, 9, 10]),
+            "bonus/counts/counts": np.array([99_000, 999, 1]),
+            "binning/stage_offsets": np.array([0, 10]),
+        },
+    )
+    d = diagnose(run, "c0")
+    assert d["count_table"]["stage_visits"] == [99_999, 1]
+    assert "counted steps" not in " ".join(findings(d))
