@@ -44,9 +44,9 @@ FETCH_PUSH_REWARD = RewardDefaults(
     bonus_params={"inverse-sqrt": {"scope": "global"}},
     note=(
         "staged binning (done_threshold 0.8), global counts, coef 1.0, SAC + HER with "
-        "BonusHerReplayBuffer on normalized observations: eval success 0.84 on 5 fresh seeds "
-        "at 100k env steps against 0.11 for HER alone in the same run; seed 0 only, "
-        "campaign run 8 (docs/benchmarks.md)"
+        "BonusHerReplayBuffer on normalized observations: eval success on 5 fresh seeds at "
+        "100k env steps 0.84 and 0.78 (training seeds 0 and 1) against 0.11 and 0.18 for HER "
+        "alone in the same runs; campaign runs 8 and 10 (docs/benchmarks.md)"
     ),
 )
 """FetchPush's reward default: the one configuration that learned in the campaign."""
@@ -135,7 +135,7 @@ def build_tasks() -> list[Task]:
             env_id="FetchPush-v4",
             description="The Fetch robot's gripper is blocked closed. Push the block "
             "across the table until it lies within 0.05 m of the target position.",
-            # from the campaign's run 8 (FETCH_PUSH_REWARD.note)
+            # from the campaign's runs 8 and 10 (FETCH_PUSH_REWARD.note)
             training=_her(500_000, reward=FETCH_PUSH_REWARD, bonus_her=True, normalize_obs=True),
             prompt_notes=_FETCH_NOTE.format(extra=_FETCH_EXTRA["push"]),
         ),
