@@ -239,18 +239,25 @@ def test_a_config_cannot_ask_for_a_network_too_large_to_build(net_arch):
         check_network_size({"net_arch": [64, -1]}, space)
 
 
-def test_pcf_eval_of_a_run_asking_for_a_huge_network_is_one_line(tmp_path, capsys):
-    """The same through ``pcf eval``: exit 2, one line, no model built."""
+def _eval_of_a_foreign_config(tmp_path, capsys, hyperparams_toml: str) -> str:
+    """``pcf eval`` of a run whose config.toml asks for ``hyperparams_toml``; its stderr.
+
+    The model file is empty: a refused setting must stop ``pcf eval`` before it is opened.
+    """
     run = _run(tmp_path, '{"status": "ok", "env_steps": 5}')
-    (run / "config.toml").write_text(
-        'task = "minigrid/doorkey-5x5"\n'
-        "[training.hyperparams.policy_kwargs]\nnet_arch = [100000, 100000]\n"
-    )
+    (run / "config.toml").write_text('task = "minigrid/doorkey-5x5"\n' + hyperparams_toml)
     (run / "selection.json").write_text(json.dumps({"selected": "c0"}))
     (run / "programs").mkdir()
     (run / "programs" / "c0.py").write_text(HEADER + "def progress(state):\n    return (0.0,)\n")
     (run / "candidates" / "c0" / "model.zip").write_bytes(b"")  # never opened
-    err = _cli(["eval", str(run)], capsys)
+    return _cli(["eval", str(run)], capsys)
+
+
+def test_pcf_eval_of_a_run_asking_for_a_huge_network_is_one_line(tmp_path, capsys):
+    """The same through ``pcf eval``: exit 2, one line, no model built."""
+    err = _eval_of_a_foreign_config(
+        tmp_path, capsys, "[training.hyperparams.policy_kwargs]\nnet_arch = [100000, 100000]\n"
+    )
     assert "use smaller layers" in err, err
 
 
@@ -291,15 +298,9 @@ def test_a_config_cannot_ask_for_a_buffer_that_fills_memory(
 
 def test_pcf_eval_of_a_run_asking_for_a_huge_buffer_is_one_line(tmp_path, capsys):
     """The same through ``pcf eval``: exit 2, one line, no model built."""
-    run = _run(tmp_path, '{"status": "ok", "env_steps": 5}')
-    (run / "config.toml").write_text(
-        'task = "minigrid/doorkey-5x5"\n[training.hyperparams]\nn_steps = 1000000000\n'
+    err = _eval_of_a_foreign_config(
+        tmp_path, capsys, "[training.hyperparams]\nn_steps = 1000000000\n"
     )
-    (run / "selection.json").write_text(json.dumps({"selected": "c0"}))
-    (run / "programs").mkdir()
-    (run / "programs" / "c0.py").write_text(HEADER + "def progress(state):\n    return (0.0,)\n")
-    (run / "candidates" / "c0" / "model.zip").write_bytes(b"")  # never opened
-    err = _cli(["eval", str(run)], capsys)
     assert "use a smaller n_steps" in err, err
 
 

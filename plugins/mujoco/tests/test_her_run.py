@@ -14,27 +14,33 @@ import pcframework as pcf
 from pcframework.config import RunConfig
 
 
-def test_fetch_reach_run_evaluates_candidates_and_baselines(tmp_path):
-    cfg = RunConfig.model_validate(
+def _tiny_her_config(tmp_path, task: str, steps: int, learning_starts: int, **extra) -> RunConfig:
+    """A run of ``task`` on a tiny budget: only sizes shrink; all else is the task's."""
+    return RunConfig.model_validate(
         {
-            "task": "mujoco/fetch-reach",
+            "task": task,
             "out": str(tmp_path / "runs"),
-            "workers": 2,
-            "baselines": ["sparse"],
             "program": {"samples": 1, "probe_episodes": 1, "probe_steps": 8},
             "eval": {"seeds": 1, "episodes": 2},
             "selection": {"window_episodes": 4},
             "training": {
-                "steps": 600,
+                "steps": steps,
                 "n_envs": 2,
                 "hyperparams": {
                     "buffer_size": 2000,
                     "batch_size": 32,
-                    "learning_starts": 250,
+                    "learning_starts": learning_starts,
                     "policy_kwargs": {"net_arch": [32, 32]},
                 },
             },
+            **extra,
         }
+    )
+
+
+def test_fetch_reach_run_evaluates_candidates_and_baselines(tmp_path):
+    cfg = _tiny_her_config(
+        tmp_path, "mujoco/fetch-reach", 600, 250, workers=2, baselines=["sparse"]
     )
     result = pcf.run(config=cfg)
     report = json.loads((result.run_dir / "report.json").read_text())
@@ -49,26 +55,7 @@ def test_fetch_reach_run_evaluates_candidates_and_baselines(tmp_path):
 def test_fetch_push_trains_and_evaluates_with_its_measured_defaults(tmp_path):
     """FetchPush's task defaults (staged binning at done_threshold 0.8, global counts,
     BonusHerReplayBuffer, normalized observations) run end to end on a tiny budget."""
-    cfg = RunConfig.model_validate(
-        {
-            "task": "mujoco/fetch-push",
-            "out": str(tmp_path / "runs"),
-            "program": {"samples": 1, "probe_episodes": 1, "probe_steps": 8},
-            "eval": {"seeds": 1, "episodes": 2},
-            "selection": {"window_episodes": 4},
-            "training": {
-                "steps": 400,
-                "n_envs": 2,
-                # only the sizes shrink; every other setting is the task's
-                "hyperparams": {
-                    "buffer_size": 2000,
-                    "batch_size": 32,
-                    "learning_starts": 120,
-                    "policy_kwargs": {"net_arch": [32, 32]},
-                },
-            },
-        }
-    )
+    cfg = _tiny_her_config(tmp_path, "mujoco/fetch-push", 400, 120)
     result = pcf.run(config=cfg)
     run = result.run_dir
     report = json.loads((run / "report.json").read_text())
