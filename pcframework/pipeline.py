@@ -186,7 +186,8 @@ def run(
         rd = RunDir.create(config.out, task_obj.name)
         write_text(rd.config_path, dump_config(config))
     say(f"run directory: {rd.path}")
-    say(f"reward: {_describe_reward(reward_spec(config, task_obj, None))}")
+    reward = reward_spec(config, task_obj, None)
+    say(f"reward: {_describe_reward(reward)}")
     t0 = time.perf_counter()
     state = rd.state()
 
@@ -222,7 +223,6 @@ def run(
             for b in config.baselines
             if not REWARD_PRESETS[b]["uses_program"]
         }
-        reward = reward_spec(config, task_obj, None)
         from pcframework.prompt import render_revision
         from pcframework.rounds import Training
         from pcframework.rounds import train as train_candidates

@@ -75,6 +75,8 @@ def _read_stats(path: Path, shapes: dict[str, tuple[int, ...]]) -> dict[str, tup
     """The ``(mean, var, count)`` of each key in ``shapes`` from ``path``, checked."""
     from pcframework.runs import check_npz
 
+    if not path.is_file():
+        raise RunDirError(f"observation statistics {path} not found")
     size = sum(2 * 8 * int(np.prod(s)) + 8 for s in shapes.values())
     check_npz(path, size + 2**16)  # a symlink, a non-zip or a bomb: refused
     try:
@@ -110,11 +112,8 @@ def load_obs_stats(normalizer: VecNormalize, path: str | Path) -> None:
     Raises:
         RunDirError: The file is missing, not a plain ``.npz``, or does not fit.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise RunDirError(f"observation statistics {path} not found")
     stats = _running_stats(normalizer)
-    read = _read_stats(path, {k: tuple(r.mean.shape) for k, r in stats.items()})
+    read = _read_stats(Path(path), {k: tuple(r.mean.shape) for k, r in stats.items()})
     for key, (mean, var, count) in read.items():
         stats[key].mean, stats[key].var, stats[key].count = mean, var, count
 
@@ -133,14 +132,11 @@ class ObservationNormalizer:
     def __init__(self, path: str | Path, observation_space: Any) -> None:
         import gymnasium as gym
 
-        path = Path(path)
-        if not path.is_file():
-            raise RunDirError(f"observation statistics {path} not found")
         if isinstance(observation_space, gym.spaces.Dict):
             shapes = {k: tuple(s.shape) for k, s in observation_space.spaces.items()}
         else:
             shapes = {"": tuple(observation_space.shape)}
-        self._stats = _read_stats(path, shapes)
+        self._stats = _read_stats(Path(path), shapes)
 
     def _one(self, obs: np.ndarray, key: str) -> np.ndarray:
         mean, var, _ = self._stats[key]
