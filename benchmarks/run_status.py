@@ -5,7 +5,9 @@ of each run directory, from the files the job writes as it goes (never from the
 processes):
 
 - env steps done (``progress.json``) and of the last checkpoint (``checkpoint/steps.txt``);
-- training success: the last rolling value and the best one (``metrics.jsonl``);
+- training success: the last rolling value and the best one, and the env steps at which
+  it first reached 50 % and 90 % (``metrics.jsonl``, read with the same
+  :func:`~pcframework.train.callbacks.steps_to_success` as a finished job's result);
 - the count table's distinct keys and the bonus share of the summed reward
   (:func:`pcframework.train.diagnose.diagnose`);
 - per progress variable, over the last ``--episodes`` ended episodes of the progress
@@ -29,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from pcframework.runs import read_json, read_jsonl
+from pcframework.train.callbacks import steps_to_success
 from pcframework.train.diagnose import diagnose
 
 
@@ -96,6 +99,8 @@ def job_status(
         "finished": (job / "result.json").is_file(),
         "success_last": curve[-1]["success"] if curve else None,
         "success_best": max(r["success"] for r in curve) if curve else None,
+        "steps_to_50": steps_to_success(curve, 0.5),
+        "steps_to_90": steps_to_success(curve, 0.9),
         "distinct_keys": (diag.get("count_table") or {}).get("distinct_keys"),
         "bonus_share": (diag.get("bonus") or {}).get("share_of_return"),
         "variables": reach_shares(trace, reach, episodes) if trace else {},
@@ -131,7 +136,8 @@ def main() -> None:
         print(
             f"{r['run']} {r['job']}: {num(r['env_steps'], ',')} env steps "
             f"(checkpoint {num(r['checkpoint_steps'], ',')}{', finished' if r['finished'] else ''})"
-            f", success last {num(r['success_last'])} best {num(r['success_best'])}, "
+            f", success last {num(r['success_last'])} best {num(r['success_best'])} "
+            f"(50 % at {num(r['steps_to_50'], ',')}, 90 % at {num(r['steps_to_90'], ',')}), "
             f"keys {num(r['distinct_keys'])}, bonus share {num(r['bonus_share'])}"
         )
         for name, v in r["variables"].items():

@@ -47,14 +47,20 @@ def test_a_job_still_training_is_read_from_its_files(bench, tmp_path, capsys, mo
     (job / "checkpoint" / "steps.txt").write_text("2000\n")
     (job / "checkpoint" / "trace.json").write_text(json.dumps(TRACE))
     (job / "progress.json").write_text(json.dumps({"env_steps": 2500, "total_steps": 10_000}))
-    records = [{"env_steps": 1000, "success": 0.2}, {"env_steps": 2000, "success": 0.1}]
+    records = [
+        {"env_steps": 500, "episodes": 10, "success": 1.0},  # too few episodes to count
+        {"env_steps": 1000, "episodes": 25, "success": 0.6},
+        {"env_steps": 2000, "episodes": 45, "success": 0.1},
+    ]
     (job / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
     status = bench.job_status(tmp_path / "run", "candidates", "c0", {"dist": 0.05}, 2000)
     assert status["env_steps"] == 2500 and status["checkpoint_steps"] == 2000
     assert not status["finished"]
-    assert (status["success_last"], status["success_best"]) == (0.1, 0.2)
+    assert (status["success_last"], status["success_best"]) == (0.1, 1.0)
+    assert (status["steps_to_50"], status["steps_to_90"]) == (1000, None)
     assert status["variables"]["dist"]["reached"] == pytest.approx(2 / 5)
     monkeypatch.setattr(sys, "argv", ["run_status", str(tmp_path / "run"), "--reach", "dist=0.05"])
     bench.main()
     out = capsys.readouterr().out
     assert "2,500 env steps (checkpoint 2,000)" in out and "reached 0.05: 40.0%" in out
+    assert "(50 % at 1,000, 90 % at -)" in out
