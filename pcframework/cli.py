@@ -507,15 +507,23 @@ def _say_results(result: Any) -> None:
 
 @app.command("eval")
 def eval_cmd(
-    run_dir: Annotated[Path, typer.Argument(help="a finished run directory")],
+    run_dir: Annotated[Path, typer.Argument(help="a run directory")],
     seeds: SeedsOpt = None,
     episodes: Annotated[int | None, typer.Option("--episodes", help="episodes per seed")] = None,
+    job: Annotated[
+        str | None,
+        typer.Option("--job", help="a candidate (c0) or a baseline (baseline-sparse)"),
+    ] = None,
+    checkpoint: Annotated[
+        bool,
+        typer.Option("--checkpoint", help="the job's last checkpoint, not its final model"),
+    ] = False,
 ) -> None:
-    """Evaluate the selected policy of RUN_DIR again on fresh seeds."""
+    """Evaluate a trained policy of RUN_DIR again on fresh seeds (the selected one by default)."""
     from pcframework.config import config_for_eval, load_config
     from pcframework.jobs import execute_job
-    from pcframework.registry import domain_of, get_task
-    from pcframework.runs import RunDir, read_json
+    from pcframework.pipeline import reevaluation_job
+    from pcframework.runs import RunDir, checkpoint_steps, inside
     from pcframework.train.evaluate import eval_seeds
 
     rd = RunDir.open(run_dir)
@@ -523,43 +531,35 @@ def eval_cmd(
     cfg, notes = config_for_eval(load_config(rd.config_path))
     for note in notes:
         typer.echo(note, err=True)
-    selection = read_json(rd.path / "selection.json")
-    sel = selection.get("selected") if isinstance(selection, dict) else None
-    if not sel:
-        raise ConfigError(f"{run_dir} has no selected candidate to evaluate")
-    program_path = rd.inside("programs", f"{sel}.py")  # refuses an id that leaves the run
-    rd.job_dir(sel)
-    t = get_task(cfg.task)
-    from pcframework.train.job import job_spec, reward_spec
-
-    try:
-        source = program_path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError):
-        raise ConfigError(f"{program_path} cannot be read") from None
-    spec = job_spec(
-        "eval",
-        sel,
-        run=rd,
-        config=cfg,
-        task=t,
-        domain=domain_of(t),
-        seed=0,
-        source=source,
-        program_kind="progress",
-        reward=reward_spec(cfg, t, None),
-        until_steps=1,
-    )
+    spec = reevaluation_job(rd, cfg, job)
+    name = spec.job_id
+    if checkpoint:
+        if not inside(spec.out_dir, "checkpoint", "model.zip").is_file():
+            raise ConfigError(f"{name} in {run_dir} has no checkpoint yet")
+        steps = checkpoint_steps(inside(spec.out_dir, "checkpoint"))
+        at = f" at its checkpoint of {steps:,} env steps"
+    elif not inside(spec.out_dir, "model.zip").is_file():
+        raise ConfigError(
+            f"{name} in {run_dir} has no final model (still training?); "
+            "evaluate its last checkpoint with --checkpoint"
+        )
+    else:
+        at = ""
+    eval_file = "reeval-checkpoint.json" if checkpoint else "reeval.json"
     res = execute_job(
         spec.evaluation(
             eval_seeds(cfg.seed, seeds or cfg.eval.seeds),
             episodes=episodes or cfg.eval.episodes,
-            eval_file="reeval.json",  # the run's own evaluation stays as it was
+            eval_file=eval_file,  # the run's own evaluation stays as it was
+            checkpoint=checkpoint,
         )
     )
     if res.get("status") != "ok":
         raise ConfigError(f"evaluation failed: {res.get('error')}")
-    typer.echo(f"{sel}: success {res['mean']:.3f} ± {res['std']:.3f} per seed {res['per_seed']}")
-    typer.echo(str(rd.job_dir(sel) / "reeval.json"))
+    typer.echo(
+        f"{name}{at}: success {res['mean']:.3f} ± {res['std']:.3f} per seed {res['per_seed']}"
+    )
+    typer.echo(str(spec.out_dir / eval_file))
 
 
 @app.command()

@@ -405,7 +405,7 @@ def _rmtree(path: Path) -> None:
 def _evaluate(job: JobSpec) -> dict[str, Any]:
     import torch
 
-    from pcframework.runs import write_json
+    from pcframework.runs import checkpoint_steps, inside, write_json
     from pcframework.train.evaluate import evaluate_policy_success
     from pcframework.train.sb3 import load_algorithm
 
@@ -422,9 +422,11 @@ def _evaluate(job: JobSpec) -> dict[str, Any]:
         from stable_baselines3.common.vec_env import DummyVecEnv
 
         load_env = DummyVecEnv([make])
+    # the final model, or the last checkpoint's (a folder that may come from elsewhere)
+    src = inside(out, "checkpoint") if job.eval_checkpoint else out
     model = load_algorithm(
         job.training.algo,
-        out / "model.zip",
+        inside(src, "model.zip"),
         policy=job.training.policy,
         observation_space=spaces[0],
         action_space=spaces[1],
@@ -437,7 +439,7 @@ def _evaluate(job: JobSpec) -> dict[str, Any]:
     if job.training.normalize_obs:  # the statistics the policy was trained with, frozen
         from pcframework.train.normalize import OBS_STATS_FILE, ObservationNormalizer
 
-        normalize = ObservationNormalizer(out / OBS_STATS_FILE, spaces[0])
+        normalize = ObservationNormalizer(inside(src, OBS_STATS_FILE), spaces[0])
 
     def act(obs: Any) -> Any:
         seen = obs if normalize is None else normalize(obs)
@@ -456,6 +458,8 @@ def _evaluate(job: JobSpec) -> dict[str, Any]:
         load_env.close()
     _close(program)
     data = {"status": "ok", "job_id": job.job_id, **result.to_dict()}
+    if job.eval_checkpoint:
+        data["checkpoint_steps"] = checkpoint_steps(src)
     write_json(out / job.eval_file, data)
     return data
 

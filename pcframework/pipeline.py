@@ -15,6 +15,7 @@ Stages, each recorded in ``state.json`` of the run directory so that
 
 from __future__ import annotations
 
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -51,7 +52,15 @@ from pcframework.train.job import (
     training_settings,
 )
 
-__all__ = ["RunResult", "ask_for_programs", "collect_probe_states", "plan", "run", "train_one"]
+__all__ = [
+    "RunResult",
+    "ask_for_programs",
+    "collect_probe_states",
+    "plan",
+    "reevaluation_job",
+    "run",
+    "train_one",
+]
 
 
 @dataclass
@@ -362,6 +371,81 @@ def _evaluate(
         if p.job_id not in evals:
             evals[p.job_id] = read_json(p.out_dir / p.eval_file)
     return seeds, evals
+
+
+def reevaluation_job(rd: RunDir, config: RunConfig, job_id: str | None = None) -> JobSpec:
+    """The job of one trained policy of a run, as the run built it, for ``pcf eval``.
+
+    Args:
+        rd: The run directory (it may come from elsewhere: every path read from it
+            stays inside it).
+        config: Its config, read back and limited (:func:`~pcframework.config.config_for_eval`).
+        job_id: A candidate (``c0``, ``r1c2``) or a baseline (``baseline-sparse``); by
+            default the selected candidate.
+
+    Returns:
+        The job (kind ``"eval"``; call :meth:`~pcframework.train.job.JobSpec.evaluation`
+        for its seeds).
+
+    Raises:
+        ConfigError: The run has no such job, no selection where one is needed, or a
+            program that cannot be read.
+    """
+    task = get_task(config.task)
+    path = rd.path / "selection.json"
+    selection = read_json(path) if path.is_file() else None
+    selected = selection.get("selected") if isinstance(selection, dict) else None
+    if selected is not None and type(selected) is not str:
+        raise ConfigError(f"{path}: its selected candidate is not a name")
+
+    def read_program(*parts: str) -> str:
+        file = rd.inside(*parts)  # refuses an id that leaves the run
+        try:
+            return file.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise ConfigError(f"{rd.path} has no {'/'.join(parts)}") from None
+        except (OSError, UnicodeDecodeError):
+            raise ConfigError(f"{file} cannot be read") from None
+
+    if job_id is None:
+        if not selected:
+            raise ConfigError(
+                f"{rd.path} has no selected candidate to evaluate; name a job with --job"
+            )
+        job_id = selected
+    if not re.fullmatch(r"[A-Za-z0-9_-]{1,64}", job_id):
+        raise ConfigError(f"{job_id[:80]!r} is not a job of a run (c0, baseline-sparse, ...)")
+    if job_id.startswith("baseline-"):
+        name = job_id.removeprefix("baseline-")
+        if name not in config.baselines:
+            trained = ", ".join(f"baseline-{b}" for b in config.baselines) or "none"
+            raise ConfigError(f"{rd.path} trained no baseline {name!r} (its baselines: {trained})")
+        reward = reward_spec(config, task, name)
+        kind = "progress"
+        if not REWARD_PRESETS[name]["uses_program"]:
+            source = None
+        elif name == "llm-reward":
+            source, kind = read_program("llm-reward", "reward.py"), "reward"
+        elif selected:  # the baselines that use a program train with the selected one
+            source = read_program("programs", f"{selected}.py")
+        else:
+            raise ConfigError(f"{rd.path} has no selected candidate, whose program {job_id} uses")
+    else:
+        source, kind = read_program("programs", f"{job_id}.py"), "progress"
+        reward = reward_spec(config, task, None)
+    return job_spec(
+        "eval",
+        job_id,
+        run=rd,
+        config=config,
+        task=task,
+        domain=domain_of(task),
+        seed=0,
+        source=source,
+        program_kind=kind,
+        reward=reward,
+        until_steps=1,
+    )
 
 
 def _refuse_in_spawned_import() -> None:

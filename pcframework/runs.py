@@ -230,6 +230,30 @@ def inside(root: str | Path, *parts: Any) -> Path:
     return path
 
 
+def checkpoint_steps(checkpoint: Path) -> int:
+    """The env steps a job's checkpoint was saved at (its ``steps.txt``), checked.
+
+    Args:
+        checkpoint: A job's ``checkpoint`` folder.
+
+    Returns:
+        The env steps.
+
+    Raises:
+        RunDirError: The file is missing, a symlink, or not a plain non-negative integer.
+    """
+    path = checkpoint / "steps.txt"
+    try:
+        if path.is_symlink() or not path.is_file() or path.stat().st_size > 32:
+            raise ValueError
+        steps = int(path.read_text(encoding="ascii").strip())
+        if steps < 0:
+            raise ValueError
+    except (OSError, ValueError, UnicodeDecodeError):
+        raise RunDirError(f"{path} is not a checkpoint's step count") from None
+    return steps
+
+
 def read_tracker_state(path: Path) -> dict[str, Any]:
     """Read a checkpoint's success-tracker state (JSON: window, episodes, successes).
 

@@ -122,6 +122,8 @@ class JobSpec(BaseModel):
         eval_episodes: Episodes per evaluation seed.
         deterministic: Evaluate the deterministic policy.
         eval_file: Where in ``out_dir`` an ``eval`` job writes its result.
+        eval_checkpoint: An ``eval`` job evaluates the job's last checkpoint
+            (``checkpoint/model.zip``) instead of its final model.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid", arbitrary_types_allowed=True)
@@ -148,6 +150,7 @@ class JobSpec(BaseModel):
     eval_episodes: int = Field(ge=1)
     deterministic: bool
     eval_file: str = "eval.json"
+    eval_checkpoint: bool = False
 
     def until(self, steps: int) -> JobSpec:
         """This job, training until ``steps`` env steps in total.
@@ -161,7 +164,12 @@ class JobSpec(BaseModel):
         return self._copy({"until_steps": int(steps)})
 
     def evaluation(
-        self, seeds: Iterable[int], *, episodes: int | None = None, eval_file: str | None = None
+        self,
+        seeds: Iterable[int],
+        *,
+        episodes: int | None = None,
+        eval_file: str | None = None,
+        checkpoint: bool = False,
     ) -> JobSpec:
         """The evaluation of this job's policy on ``seeds``.
 
@@ -169,11 +177,16 @@ class JobSpec(BaseModel):
             seeds: Fresh evaluation seeds.
             episodes: Episodes per seed (default: this spec's).
             eval_file: Where in ``out_dir`` to write the result (default: this spec's).
+            checkpoint: Evaluate the last checkpoint instead of the final model.
 
         Returns:
             A copy of kind ``"eval"``.
         """
-        update: dict[str, Any] = {"kind": "eval", "eval_seeds": tuple(int(s) for s in seeds)}
+        update: dict[str, Any] = {
+            "kind": "eval",
+            "eval_seeds": tuple(int(s) for s in seeds),
+            "eval_checkpoint": checkpoint,
+        }
         if episodes is not None:
             update["eval_episodes"] = int(episodes)
         if eval_file is not None:

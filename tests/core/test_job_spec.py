@@ -224,6 +224,8 @@ def test_pcf_run_pcf_train_and_pcf_eval_build_the_same_jobs(tmp_path, recorder, 
         return {"status": "ok", "mean": 0.5, "std": 0.0, "per_seed": [0.5, 0.5]}
 
     monkeypatch.setattr(pcframework.jobs, "execute_job", execute)
+    c0.out_dir.mkdir(parents=True, exist_ok=True)  # the recorder trained nothing, but
+    (c0.out_dir / "model.zip").touch()  # pcf eval looks for the final model
     main(["eval", str(run)])
     [cli_eval] = seen
     assert cli_eval.eval_file == "reeval.json"

@@ -1,0 +1,119 @@
+"""``pcf eval RUN_DIR [--job ID] [--checkpoint]``: any job of a run, final model or checkpoint.
+
+One small MiniGrid run (one candidate and the sparse baseline, a checkpoint every tenth
+of the budget) is evaluated again through the CLI. The last checkpoint is saved at the
+end of training, so its evaluation must equal the final model's, seed for seed.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+import pcframework as pcf
+from pcframework.cli import main
+from pcframework.config import RunConfig
+
+TASK = "minigrid/doorkey-5x5"
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("runs")
+    cfg = RunConfig.model_validate(
+        {
+            "out": str(out),
+            "workers": 1,
+            "baselines": ["sparse"],
+            "program": {"samples": 1, "probe_episodes": 2, "probe_steps": 16},
+            "training": {"steps": 1024, "n_envs": 4},
+            "eval": {"seeds": 2, "episodes": 2},
+        }
+    )
+    return pcf.run(TASK, cfg).run_dir
+
+
+def _eval(args: list[str], capsys) -> str:
+    main(["eval", *args])
+    return capsys.readouterr().out
+
+
+def _error(args: list[str], capsys) -> str:
+    with pytest.raises(SystemExit) as info:
+        main(["eval", *args])
+    assert info.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err and "\n" not in err and "Traceback" not in err
+    return err
+
+
+def test_the_last_checkpoint_evaluates_as_the_final_model(run_dir, capsys):
+    job = run_dir / "candidates" / "c0"
+    final = _eval([str(run_dir), "--job", "c0"], capsys)
+    ckpt = _eval([str(run_dir), "--job", "c0", "--checkpoint"], capsys)
+    steps = int((job / "checkpoint" / "steps.txt").read_text())
+    assert f"c0 at its checkpoint of {steps:,} env steps: success" in ckpt
+    assert ckpt.splitlines()[-1] == str(job / "reeval-checkpoint.json")
+    assert final.splitlines()[-1] == str(job / "reeval.json")
+    a = json.loads((job / "reeval.json").read_text())
+    b = json.loads((job / "reeval-checkpoint.json").read_text())
+    assert b["checkpoint_steps"] == steps and "checkpoint_steps" not in a
+    assert a["seeds"] == b["seeds"] and a["per_seed"] == b["per_seed"]
+    # the run's own evaluation is untouched
+    assert (run_dir / "eval.json").is_file()
+
+
+def test_a_baseline_is_evaluated_by_its_job_id(run_dir, capsys):
+    out = _eval([str(run_dir), "--job", "baseline-sparse", "--seeds", "1"], capsys)
+    data = json.loads((run_dir / "baselines" / "sparse" / "reeval.json").read_text())
+    assert out.startswith("baseline-sparse: success") and len(data["per_seed"]) == 1
+    assert data["job_id"] == "baseline-sparse"
+
+
+def test_a_job_still_training_needs_checkpoint(run_dir, tmp_path, capsys):
+    copy = tmp_path / "run"
+    shutil.copytree(run_dir, copy)
+    (copy / "candidates" / "c0" / "model.zip").unlink()  # as while it trains
+    err = _error([str(copy), "--job", "c0"], capsys)
+    assert "has no final model" in err and "--checkpoint" in err
+    out = _eval([str(copy), "--job", "c0", "--checkpoint"], capsys)
+    assert "at its checkpoint of" in out
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        (["--job", "c7"], "has no programs/c7.py"),
+        (["--job", "baseline-simhash"], "trained no baseline 'simhash'"),
+        (["--job", "../c0"], "is not a job of a run"),
+        (["--job", "c0/../../x"], "is not a job of a run"),
+    ],
+)
+def test_a_job_the_run_does_not_have_is_one_line(run_dir, capsys, args, fragment):
+    assert fragment in _error([str(run_dir), *args], capsys)
+
+
+def test_a_checkpoint_that_leads_out_of_the_run_is_refused(run_dir, tmp_path, capsys):
+    copy = tmp_path / "run"
+    shutil.copytree(run_dir, copy)
+    job = copy / "candidates" / "c0"
+    for old in job.glob("reeval*.json"):  # from the tests above
+        old.unlink()
+    elsewhere = tmp_path / "elsewhere"
+    shutil.move(job / "checkpoint", elsewhere)
+    (job / "checkpoint").symlink_to(elsewhere, target_is_directory=True)
+    err = _error([str(copy), "--job", "c0", "--checkpoint"], capsys)
+    assert "is a symbolic link" in err  # RunDir.open refuses it before anything is read
+    assert not (job / "reeval-checkpoint.json").exists()
+    assert not (elsewhere / "reeval-checkpoint.json").exists()
+
+
+def test_a_bad_step_count_is_one_line(run_dir, tmp_path, capsys):
+    copy = tmp_path / "run"
+    shutil.copytree(run_dir, copy)
+    (copy / "candidates" / "c0" / "checkpoint" / "steps.txt").write_text("many\n")
+    err = _error([str(copy), "--job", "c0", "--checkpoint"], capsys)
+    assert "is not a checkpoint's step count" in err
