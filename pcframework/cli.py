@@ -533,24 +533,22 @@ def eval_cmd(
         typer.echo(note, err=True)
     spec = reevaluation_job(rd, cfg, job)
     name = spec.job_id
+    at, eval_file = "", "reeval.json"  # the run's own evaluation stays as it was
     if checkpoint:
         if not inside(spec.out_dir, "checkpoint", "model.zip").is_file():
             raise ConfigError(f"{name} in {run_dir} has no checkpoint yet")
         steps = checkpoint_steps(inside(spec.out_dir, "checkpoint"))
-        at = f" at its checkpoint of {steps:,} env steps"
+        at, eval_file = f" at its checkpoint of {steps:,} env steps", f"reeval-{steps}.json"
     elif not inside(spec.out_dir, "model.zip").is_file():
         raise ConfigError(
             f"{name} in {run_dir} has no final model (still training?); "
             "evaluate its last checkpoint with --checkpoint"
         )
-    else:
-        at = ""
-    eval_file = "reeval-checkpoint.json" if checkpoint else "reeval.json"
     res = execute_job(
         spec.evaluation(
             eval_seeds(cfg.seed, seeds or cfg.eval.seeds),
             episodes=episodes or cfg.eval.episodes,
-            eval_file=eval_file,  # the run's own evaluation stays as it was
+            eval_file=eval_file,
             checkpoint=checkpoint,
         )
     )

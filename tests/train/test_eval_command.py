@@ -56,10 +56,10 @@ def test_the_last_checkpoint_evaluates_as_the_final_model(run_dir, capsys):
     ckpt = _eval([str(run_dir), "--job", "c0", "--checkpoint"], capsys)
     steps = int((job / "checkpoint" / "steps.txt").read_text())
     assert f"c0 at its checkpoint of {steps:,} env steps: success" in ckpt
-    assert ckpt.splitlines()[-1] == str(job / "reeval-checkpoint.json")
+    assert ckpt.splitlines()[-1] == str(job / f"reeval-{steps}.json")
     assert final.splitlines()[-1] == str(job / "reeval.json")
     a = json.loads((job / "reeval.json").read_text())
-    b = json.loads((job / "reeval-checkpoint.json").read_text())
+    b = json.loads((job / f"reeval-{steps}.json").read_text())
     assert b["checkpoint_steps"] == steps and "checkpoint_steps" not in a
     assert a["seeds"] == b["seeds"] and a["per_seed"] == b["per_seed"]
     # the run's own evaluation is untouched
@@ -107,8 +107,7 @@ def test_a_checkpoint_that_leads_out_of_the_run_is_refused(run_dir, tmp_path, ca
     (job / "checkpoint").symlink_to(elsewhere, target_is_directory=True)
     err = _error([str(copy), "--job", "c0", "--checkpoint"], capsys)
     assert "is a symbolic link" in err  # RunDir.open refuses it before anything is read
-    assert not (job / "reeval-checkpoint.json").exists()
-    assert not (elsewhere / "reeval-checkpoint.json").exists()
+    assert not list(job.glob("reeval*.json")) and not list(elsewhere.glob("reeval*.json"))
 
 
 def test_a_bad_step_count_is_one_line(run_dir, tmp_path, capsys):
