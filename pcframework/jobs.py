@@ -405,6 +405,7 @@ def _rmtree(path: Path) -> None:
 def _evaluate(job: JobSpec) -> dict[str, Any]:
     import torch
 
+    from pcframework.errors import RunDirError
     from pcframework.runs import checkpoint_steps, inside, write_json
     from pcframework.train.evaluate import evaluate_policy_success
     from pcframework.train.sb3 import load_algorithm
@@ -424,6 +425,7 @@ def _evaluate(job: JobSpec) -> dict[str, Any]:
         load_env = DummyVecEnv([make])
     # the final model, or the last checkpoint's (a folder that may come from elsewhere)
     src = inside(out, "checkpoint") if job.eval_checkpoint else out
+    steps = checkpoint_steps(src) if job.eval_checkpoint else None
     model = load_algorithm(
         job.training.algo,
         inside(src, "model.zip"),
@@ -434,6 +436,8 @@ def _evaluate(job: JobSpec) -> dict[str, Any]:
         env=load_env,
         device="cpu",
     )
+    if steps is not None and int(model.num_timesteps) != steps:  # a training saved a new one
+        raise RunDirError(f"{src} changed while it was read; evaluate it again")
     deterministic = job.deterministic
     normalize = None
     if job.training.normalize_obs:  # the statistics the policy was trained with, frozen
@@ -458,8 +462,8 @@ def _evaluate(job: JobSpec) -> dict[str, Any]:
         load_env.close()
     _close(program)
     data = {"status": "ok", "job_id": job.job_id, **result.to_dict()}
-    if job.eval_checkpoint:
-        data["checkpoint_steps"] = checkpoint_steps(src)
+    if steps is not None:
+        data["checkpoint_steps"] = steps
     write_json(out / job.eval_file, data)
     return data
 

@@ -116,3 +116,18 @@ def test_a_bad_step_count_is_one_line(run_dir, tmp_path, capsys):
     (copy / "candidates" / "c0" / "checkpoint" / "steps.txt").write_text("many\n")
     err = _error([str(copy), "--job", "c0", "--checkpoint"], capsys)
     assert "is not a checkpoint's step count" in err
+
+
+def test_a_checkpoint_replaced_while_it_is_read_is_refused(run_dir, tmp_path, capsys):
+    """steps.txt and the model disagree, as when a training swaps in a new checkpoint."""
+    copy = tmp_path / "run"
+    shutil.copytree(run_dir, copy)
+    job = copy / "candidates" / "c0"
+    for old in job.glob("reeval*.json"):  # from the tests above
+        old.unlink()
+    (job / "checkpoint" / "steps.txt").write_text("5\n")
+    err = _error([str(copy), "--job", "c0", "--checkpoint"], capsys)
+    assert "changed while it was read" in err
+    # what was written records the failure, as a failed evaluation of pcf run does
+    [written] = job.glob("reeval*.json")
+    assert json.loads(written.read_text())["status"] == "failed"
