@@ -10,6 +10,7 @@ directory, finished or not:
   ``metrics.jsonl``, as a finished job's result);
 - every checkpoint evaluation on fresh seeds (``reeval-STEPS.json``, written by
   ``pcf eval RUN_DIR --job ID --checkpoint``);
+- the wall time of the training the curve holds (resumed segments summed);
 - the training-success curve, thinned to one point per ``--thin`` env steps.
 
 Per method it prints a markdown table with one row per seed, and with ``--compare A/B``
@@ -98,6 +99,23 @@ def thin(curve: list[dict[str, Any]], every: int) -> list[list[float]]:
     return kept
 
 
+def wall_time(curve: list[dict[str, Any]]) -> float | None:
+    """Wall seconds of the training the curve holds, its resumed segments summed.
+
+    Each segment's ``wall_s`` counts from its own start, so a drop marks a resume
+    (the steps after the checkpoint it resumed from were dropped from the curve).
+    """
+    total, last = 0.0, None
+    for p in curve:
+        wall = p.get("wall_s")
+        if not isinstance(wall, int | float):
+            continue
+        if last is not None and wall < last:
+            total += last
+        last = wall
+    return None if last is None else total + last
+
+
 def job_result(job: Path, every: int) -> dict[str, Any]:
     """The figures of one job's folder (see the module docstring)."""
     curve = [r for r in read_jsonl(job / "metrics.jsonl") if r.get("success") is not None]
@@ -108,6 +126,7 @@ def job_result(job: Path, every: int) -> dict[str, Any]:
         "steps_to_50": steps_to_success(curve, 0.5),
         "steps_to_90": steps_to_success(curve, 0.9),
         "success_last": curve[-1]["success"] if curve else None,
+        "wall_s": wall_time(curve),
         "checkpoint_evals": checkpoint_evals(job),
         "curve": thin(curve, every),
     }
@@ -152,9 +171,9 @@ def _steps(x: int | None) -> str:
 def table(results: list[dict[str, Any]], compare: tuple[str, str] | None) -> str:
     """The markdown table: a row per method and seed, then the comparison."""
     lines = [
-        "| method | seed | env steps trained | steps to 50 % | steps to 90 % | "
+        "| method | seed | env steps trained | steps to 50 % | steps to 90 % | wall time | "
         "eval success at checkpoints (fresh seeds x episodes each) |",
-        "|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|",
     ]
     methods = list(dict.fromkeys(m for r in results for m in r["methods"]))
     for m in methods:
@@ -167,9 +186,10 @@ def table(results: list[dict[str, Any]], compare: tuple[str, str] | None) -> str
                 f"({len(e['per_seed'])}x{e['episodes']})"
                 for e in j["checkpoint_evals"]
             )
+            wall = "-" if j["wall_s"] is None else f"{j['wall_s'] / 3600:.1f} h"
             lines.append(
                 f"| {m} | {r['seed']} | {_steps(j['env_steps'])} | {_steps(j['steps_to_50'])} | "
-                f"{_steps(j['steps_to_90'])} | {evals or '-'} |"
+                f"{_steps(j['steps_to_90'])} | {wall} | {evals or '-'} |"
             )
     if compare:
         got = ratios(results, *compare)

@@ -24,10 +24,12 @@ def bench():
 def _job(run: Path, group: str, name: str, successes: list[float], evals: dict[int, list]) -> None:
     job = run / group / name
     job.mkdir(parents=True)
+    # wall_s restarts after the third point, as in a segment resumed from a checkpoint
     records = [
-        {"env_steps": 500 * (i + 1), "episodes": 10 * (i + 1), "success": s}
+        {"env_steps": 500 * (i + 1), "episodes": 10 * (i + 1), "success": s,
+         "wall_s": 10.0 * (i + 1) if i < 3 else 5.0 * (i - 2)}
         for i, s in enumerate(successes)
-    ]
+    ]  # fmt: skip
     (job / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
     (job / "progress.json").write_text(json.dumps({"env_steps": 500 * len(successes) + 7}))
     for steps, per_seed in evals.items():
@@ -62,6 +64,8 @@ def test_figures_by_hand(bench, runs):
     assert (pc["steps_to_50"], pc["steps_to_90"]) == (1000, 1500)
     assert (her["steps_to_50"], her["steps_to_90"]) == (1500, 2500)
     assert pc["env_steps"] == 2007 and not pc["finished"]
+    assert pc["wall_s"] == 30.0 + 5.0 and her["wall_s"] == 30.0 + 15.0
+    assert got[1]["methods"]["PC"]["wall_s"] == 30.0
     assert [e["steps"] for e in her["checkpoint_evals"]] == [1000, 2000]
     assert her["checkpoint_evals"][1]["mean"] == 0.25
     # one point per 1000 env steps, the first of each, and the last
@@ -78,8 +82,8 @@ def test_the_table_and_files(bench, runs, tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(sys, "argv", argv)
     bench.main()
     text = capsys.readouterr().out
-    assert "| PC | 0 | 2,007 | 1,000 | 1,500 | 0.75 ± 0.10 at 1k (2x4) |" in text
-    assert "| HER | 1 | 1,507 | - | - | 0.00 ± 0.10 at 1k (2x4), 0.25 ± 0.10 at 2k (2x4) |" in text
+    assert "| PC | 0 | 2,007 | 1,000 | 1,500 | 0.0 h | 0.75 ± 0.10 at 1k (2x4) |" in text
+    assert "| HER | 1 | 1,507 | - | - | 0.0 h | 0.00 ± 0.10 at 1k (2x4), 0.25 ± 0.10 at 2k" in text
     assert "per seed 0.60, -; median 0.60 over 1 of 2 seeds" in text
     assert json.loads(out_json.read_text())["runs"][0]["run"] == "a"
     assert out_png.stat().st_size > 0
