@@ -55,6 +55,10 @@ BONUS_KEY = "pcf_bonus"
 KEY_KEY = "pcf_key"
 
 
+#: Binnings finer than the paper's summed key; the collapse warning does not suggest them again.
+_FINE_BINNINGS = frozenset({"joint", "staged", "refining"})
+
+
 class BonusCollapseWarning(UserWarning):
     """The count bonus has decayed to near zero while the task is still rarely solved."""
 
@@ -258,10 +262,13 @@ class _RewardCore:
             counts = self.bonus.stats()
             visited = counts.get("visited_fraction")
             seen = f", {visited:.0%} of the key space visited" if visited is not None else ""
+            binning = getattr(self.binning, "name", "")
+            advice = "more bins, a larger coef"  # and a finer binning, unless it is one already
+            advice += "" if binning in _FINE_BINNINGS else " or a joint/staged binning"
             warnings.warn(
                 f"bonus {self.bonus.name!r} has collapsed: mean {mean:.3g} per step is below "
                 f"{self.collapse_fraction:.0%} of its maximum {top:.3g}{seen}, while success is "
-                f"{success:.0%}; use more bins, a joint/staged binning or a larger coef",
+                f"{success:.0%}; try {advice}",
                 BonusCollapseWarning,
                 stacklevel=4,
             )

@@ -230,8 +230,13 @@ def test_stats_per_rollout_window():
     assert venv.stats()["window_steps"] == 0  # the window restarted
 
 
-def test_collapse_warns_once_when_success_is_low():
-    venv = wrap(make_venv(length=50, max_steps=1000), binning_params={"bins": 1})
+@pytest.mark.parametrize(
+    ("binning", "params", "visited", "suggests_finer"),
+    # staged: one stage of one bin, and the key that means "all stages finished", never seen
+    [("progress", {"bins": 1}, "100%", True), ("staged", {"bins": 1}, "50%", False)],
+)
+def test_collapse_warns_once_when_success_is_low(binning, params, visited, suggests_finer):
+    venv = wrap(make_venv(length=50, max_steps=1000), binning=binning, binning_params=params)
     venv.core.collapse_window = 100
     venv.reset()
     with warnings.catch_warnings(record=True) as caught:
@@ -240,7 +245,10 @@ def test_collapse_warns_once_when_success_is_low():
             venv.step(np.array([0, 0]))
     collapse = [w for w in caught if issubclass(w.category, BonusCollapseWarning)]
     assert len(collapse) == 1
-    assert "100% of the key space visited" in str(collapse[0].message)
+    message = str(collapse[0].message)
+    assert f"{visited} of the key space visited" in message and "try more bins" in message
+    # a binning that is finer already is not suggested again
+    assert ("joint/staged binning" in message) is suggests_finer
     assert venv.stats()["bonus_collapsed"] == 1.0
 
 
