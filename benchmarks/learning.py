@@ -194,8 +194,12 @@ def write_table(out: Path) -> None:
         " steps to 50 % | budget per policy |",
         "|---|---|---|---|---|---|---|",
     ]
+    partial = []
     for path in sorted(out.glob("*.json")):
         data = json.loads(path.read_text())
+        if "summary" not in data:  # jobs paused before their budget (partial_results.py)
+            partial.append(path)
+            continue
         for m, s in data["summary"].items():
             mean = s["eval_success_mean"]
             ev = f"{mean:.2f} ± {s['eval_success_std']:.2f}" if mean is not None else "-"
@@ -204,6 +208,13 @@ def write_table(out: Path) -> None:
                 f"| {data['task']} | {m} | {ev} | {per} | {_fmt_steps(s['steps_to_90_per_seed'])} |"
                 f" {_fmt_steps(s['steps_to_50_per_seed'])} | {data['steps_per_policy']:,} |"
             )
+    if partial:
+        lines += [
+            "",
+            "Results of jobs paused before their budget, from `benchmarks/partial_results.py` "
+            "(steps to 50 % and 90 %, checkpoint evaluations): "
+            + ", ".join(f"[{p.stem}]({p.name})" for p in partial),
+        ]
     lines += ["", "Plots: " + ", ".join(f"[{p.stem}]({p.name})" for p in sorted(out.glob("*.png")))]
     (out / "README.md").write_text("\n".join(lines) + "\n")
 

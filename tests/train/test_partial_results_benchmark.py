@@ -87,3 +87,22 @@ def test_the_table_and_files(bench, runs, tmp_path, capsys, monkeypatch):
     assert "per seed 0.60, -; median 0.60 over 1 of 2 seeds" in text
     assert json.loads(out_json.read_text())["runs"][0]["run"] == "a"
     assert out_png.stat().st_size > 0
+
+
+def test_the_learning_readme_lists_partial_results_apart(bench, runs, tmp_path):
+    """learning.py's README table skips the partial files and links them below it."""
+    spec = importlib.util.spec_from_file_location("learning", SCRIPT.parent / "learning.py")
+    learning = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(learning)
+    out = tmp_path / "out"
+    out.mkdir()
+    summary = {"eval_success_mean": 0.5, "eval_success_std": 0.1, "eval_success_per_seed": [0.5],
+               "steps_to_90_per_seed": [None], "steps_to_50_per_seed": [1000]}  # fmt: skip
+    full = {"task": "t/a", "steps_per_policy": 2000, "summary": {"sparse": summary}}
+    (out / "t__a.json").write_text(json.dumps(full))
+    partial = {"runs": bench.collect(runs, {}, every=1000)}
+    (out / "t__a__pair.json").write_text(json.dumps(partial))
+    learning.write_table(out)
+    text = (out / "README.md").read_text()
+    assert "| t/a | sparse | 0.50 ± 0.10 | 0.50 |" in text
+    assert "`benchmarks/partial_results.py`" in text and "[t__a__pair](t__a__pair.json)" in text
