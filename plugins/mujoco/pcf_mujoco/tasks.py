@@ -44,9 +44,10 @@ FETCH_PUSH_REWARD = RewardDefaults(
     bonus_params={"inverse-sqrt": {"scope": "global"}},
     note=(
         "staged binning (done_threshold 0.8), global counts, coef 1.0, SAC + HER with "
-        "BonusHerReplayBuffer on normalized observations: eval success on 5 fresh seeds at "
-        "100k env steps 0.84 and 0.78 (training seeds 0 and 1) against 0.11 and 0.18 for HER "
-        "alone in the same runs; campaign runs 8 and 10 (docs/benchmarks.md)"
+        "BonusHerReplayBuffer on normalized observations: 90 % training success in a median "
+        "0.46 of HER alone's env steps over training seeds 0, 1, 2 (0.40, 0.51, 0.46); eval "
+        "success on 5 fresh seeds at 100k env steps 0.84, 0.78 and 0.86 against 0.11, 0.18 "
+        "and 0.13 for HER alone; campaign runs 8, 10 and 11 (docs/benchmarks.md)"
     ),
 )
 """FetchPush's reward default: the one configuration that learned in the campaign."""
@@ -135,7 +136,7 @@ def build_tasks() -> list[Task]:
             env_id="FetchPush-v4",
             description="The Fetch robot's gripper is blocked closed. Push the block "
             "across the table until it lies within 0.05 m of the target position.",
-            # from the campaign's runs 8 and 10 (FETCH_PUSH_REWARD.note)
+            # from the campaign's runs 8, 10 and 11 (FETCH_PUSH_REWARD.note)
             training=_her(500_000, reward=FETCH_PUSH_REWARD, bonus_her=True, normalize_obs=True),
             prompt_notes=_FETCH_NOTE.format(extra=_FETCH_EXTRA["push"]),
         ),

@@ -64,7 +64,7 @@ def test_training_defaults(domain: MujocoDomain) -> None:
                 assert (r.binning, r.coef) == ("staged", 1.0)
                 assert r.binning_params == {"staged": {"done_threshold": 0.8}}
                 assert r.bonus_params == {"inverse-sqrt": {"scope": "global"}}
-                assert "runs 8 and 10" in r.note and "0.84 and 0.78" in r.note
+                assert "runs 8, 10 and 11" in r.note and "median 0.46" in r.note
             else:
                 assert t.reward == type(t.reward)()
 
