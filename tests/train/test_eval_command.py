@@ -50,6 +50,15 @@ def _error(args: list[str], capsys) -> str:
     return err
 
 
+def _copy(run_dir: Path, tmp_path: Path) -> Path:
+    """A copy of the run to spoil, without the evaluations the tests before it wrote."""
+    copy = tmp_path / "run"
+    shutil.copytree(run_dir, copy)
+    for old in copy.glob("*/*/reeval*.json"):
+        old.unlink()
+    return copy
+
+
 def test_the_last_checkpoint_evaluates_as_the_final_model(run_dir, capsys):
     job = run_dir / "candidates" / "c0"
     final = _eval([str(run_dir), "--job", "c0"], capsys)
@@ -74,8 +83,7 @@ def test_a_baseline_is_evaluated_by_its_job_id(run_dir, capsys):
 
 
 def test_a_job_still_training_needs_checkpoint(run_dir, tmp_path, capsys):
-    copy = tmp_path / "run"
-    shutil.copytree(run_dir, copy)
+    copy = _copy(run_dir, tmp_path)
     (copy / "candidates" / "c0" / "model.zip").unlink()  # as while it trains
     err = _error([str(copy), "--job", "c0"], capsys)
     assert "has no final model" in err and "--checkpoint" in err
@@ -97,22 +105,17 @@ def test_a_job_the_run_does_not_have_is_one_line(run_dir, capsys, args, fragment
 
 
 def test_a_checkpoint_that_leads_out_of_the_run_is_refused(run_dir, tmp_path, capsys):
-    copy = tmp_path / "run"
-    shutil.copytree(run_dir, copy)
-    job = copy / "candidates" / "c0"
-    for old in job.glob("reeval*.json"):  # from the tests above
-        old.unlink()
+    job = _copy(run_dir, tmp_path) / "candidates" / "c0"
     elsewhere = tmp_path / "elsewhere"
     shutil.move(job / "checkpoint", elsewhere)
     (job / "checkpoint").symlink_to(elsewhere, target_is_directory=True)
-    err = _error([str(copy), "--job", "c0", "--checkpoint"], capsys)
+    err = _error([str(job.parents[1]), "--job", "c0", "--checkpoint"], capsys)
     assert "is a symbolic link" in err  # RunDir.open refuses it before anything is read
     assert not list(job.glob("reeval*.json")) and not list(elsewhere.glob("reeval*.json"))
 
 
 def test_a_bad_step_count_is_one_line(run_dir, tmp_path, capsys):
-    copy = tmp_path / "run"
-    shutil.copytree(run_dir, copy)
+    copy = _copy(run_dir, tmp_path)
     (copy / "candidates" / "c0" / "checkpoint" / "steps.txt").write_text("many\n")
     err = _error([str(copy), "--job", "c0", "--checkpoint"], capsys)
     assert "is not a checkpoint's step count" in err
@@ -120,13 +123,9 @@ def test_a_bad_step_count_is_one_line(run_dir, tmp_path, capsys):
 
 def test_a_checkpoint_replaced_while_it_is_read_is_refused(run_dir, tmp_path, capsys):
     """steps.txt and the model disagree, as when a training swaps in a new checkpoint."""
-    copy = tmp_path / "run"
-    shutil.copytree(run_dir, copy)
-    job = copy / "candidates" / "c0"
-    for old in job.glob("reeval*.json"):  # from the tests above
-        old.unlink()
+    job = _copy(run_dir, tmp_path) / "candidates" / "c0"
     (job / "checkpoint" / "steps.txt").write_text("5\n")
-    err = _error([str(copy), "--job", "c0", "--checkpoint"], capsys)
+    err = _error([str(job.parents[1]), "--job", "c0", "--checkpoint"], capsys)
     assert "changed while it was read" in err
     # what was written records the failure, as a failed evaluation of pcf run does
     [written] = job.glob("reeval*.json")

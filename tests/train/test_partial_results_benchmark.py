@@ -2,23 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import sys
 from pathlib import Path
 
 import pytest
-
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "partial_results.py"
+from bench_script import load_benchmark
 
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("partial_results", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["partial_results"] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("partial_results")
 
 
 def _job(run: Path, group: str, name: str, successes: list[float], evals: dict[int, list]) -> None:
@@ -91,9 +85,7 @@ def test_the_table_and_files(bench, runs, tmp_path, capsys, monkeypatch):
 
 def test_the_learning_readme_lists_partial_results_apart(bench, runs, tmp_path):
     """learning.py's README table skips the partial files and links them below it."""
-    spec = importlib.util.spec_from_file_location("learning", SCRIPT.parent / "learning.py")
-    learning = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(learning)
+    learning = load_benchmark("learning")
     out = tmp_path / "out"
     out.mkdir()
     summary = {"eval_success_mean": 0.5, "eval_success_std": 0.1, "eval_success_per_seed": [0.5],

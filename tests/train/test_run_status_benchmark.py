@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import sys
-from pathlib import Path
 
 import pytest
-
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "run_status.py"
+from bench_script import load_benchmark
 
 TRACE = {
     "variables": [
@@ -24,11 +21,7 @@ TRACE = {
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("run_status", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["run_status"] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("run_status")
 
 
 def test_reach_shares_by_hand(bench):
