@@ -226,7 +226,7 @@ def test_pcf_eval_refuses_a_selected_id_that_leaves_the_run(tmp_path, capsys):
     target = tmp_path / "victim"
     run = _foreign_run(tmp_path, {"synthesis": []}, {"selected": "../../victim"})
     err = _cli(["eval", str(run)], capsys)
-    assert "leaves the run directory" in err
+    assert "'../../victim' is not a job of a run" in err  # refused before any path is built
     assert not target.exists()
 
 
