@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from pcframework.runs import read_json, read_jsonl
+from pcframework.runs import checkpoint_steps, read_json, read_jsonl
 from pcframework.train.callbacks import steps_to_success
 from pcframework.train.diagnose import diagnose
 
@@ -87,7 +87,7 @@ def job_status(
     """The status of one job (see the module docstring)."""
     job = run / group / job_id
     progress = read_json(job / "progress.json") if (job / "progress.json").is_file() else {}
-    ckpt = job / "checkpoint" / "steps.txt"
+    ckpt = job / "checkpoint"
     curve = [r for r in read_jsonl(job / "metrics.jsonl") if r.get("success") is not None]
     diag = diagnose(run, job_id, group=group)
     trace = _trace(job)
@@ -95,7 +95,7 @@ def job_status(
         "run": str(run),
         "job": f"{group}/{job_id}",
         "env_steps": (progress or {}).get("env_steps"),
-        "checkpoint_steps": int(ckpt.read_text().strip()) if ckpt.is_file() else None,
+        "checkpoint_steps": checkpoint_steps(ckpt) if (ckpt / "steps.txt").is_file() else None,
         "finished": (job / "result.json").is_file(),
         "success_last": curve[-1]["success"] if curve else None,
         "success_best": max(r["success"] for r in curve) if curve else None,
