@@ -20,10 +20,11 @@ Printed per configuration:
   rounds of the configuration's rate divided by plain PPO's rate in the same round (so
   drifts of the machine's speed between rounds cancel), with the interquartile range of
   the per-round costs; these rounds run untimed;
-- the in-run share: the time spent inside the progress calls and the reward wrapper's
-  own code as a fraction of the training's wall time, timed from inside in extra
-  rounds after those (it includes the timers' own cost, well under a microsecond per
-  step).
+- the in-run share: the time spent in the progress layer's own code (each env's
+  ``ProgressInfoWrapper`` step and reset minus its inner env's) and in the reward
+  wrapper's own code (its ``step_wait`` minus the ``DummyVecEnv``'s) as a fraction of
+  the training's wall time, timed from inside in extra rounds after those (it includes
+  the timers' own cost, about a microsecond per env step).
 
 Configurations:
 
@@ -265,13 +266,19 @@ class Clock:
         self.venv: RewardVecEnvWrapper | None = None
 
     def start(self) -> None:
-        """Time every progress call and the vectorized wrapper's own code."""
+        """Time each env's progress layer and the vectorized wrapper's own code.
+
+        The progress layer's own cost is its ``step`` and ``reset`` minus the
+        inner env's (whatever it does there: the call, the memo's lookup, a miss
+        sent to the worker, its own frame); the wrapper's is its ``step_wait``
+        minus the ``DummyVecEnv``'s (the collection of the misses happens there).
+        """
         for env in self.envs:
-            env._bound = self._timed(env.bound_progress(), "progress", 1.0)
-            if env._begin is not None:
-                # batched calls: the lookup and the sending of a miss to the worker here,
-                # the collection of the replies in the vectorized wrapper
-                env._progress_now = self._timed(env._progress_now, "progress", 1.0)  # type: ignore[method-assign]
+            inner = env.env
+            for name in ("step", "reset"):
+                own = getattr(type(env), name).__get__(env)
+                setattr(env, name, self._timed(own, "progress", 1.0))
+                setattr(inner, name, self._timed(getattr(inner, name), "progress", -1.0))
         if self.venv is not None:
             outer, inner = self.venv, self.venv.venv
             # the envs' time is not the wrapper's: the inner step is subtracted
@@ -281,23 +288,23 @@ class Clock:
     def stop(self) -> None:
         """Back to the untimed wrappers."""
         for env in self.envs:
-            env._bound = getattr(env._bound, "untimed", env._bound)
-            env.__dict__.pop("_progress_now", None)
+            for name in ("step", "reset"):
+                env.__dict__.pop(name, None)
+                env.env.__dict__.pop(name, None)
         if self.venv is not None:
             self.venv.__dict__.pop("step_wait", None)
             self.venv.venv.__dict__.pop("step_wait", None)
 
-    def _timed(self, fn: Callable[[], Any], total: str, sign: float) -> Callable[[], Any]:
+    def _timed(self, fn: Callable[..., Any], total: str, sign: float) -> Callable[..., Any]:
         """``fn`` adding ``sign`` times its duration to the attribute ``total``."""
         counter = time.perf_counter
 
-        def timed() -> Any:
+        def timed(*args: Any, **kwargs: Any) -> Any:
             t0 = counter()
-            out = fn()
+            out = fn(*args, **kwargs)
             setattr(self, total, getattr(self, total) + sign * (counter() - t0))
             return out
 
-        timed.untimed = fn  # type: ignore[attr-defined]
         return timed
 
 
@@ -648,6 +655,29 @@ def fetch_suite(reply: str) -> Suite | None:
     )
 
 
+def select_configs(suite: Suite, wanted: set[str]) -> Suite:
+    """``suite`` with plain and the configurations named in ``wanted`` only (all if empty).
+
+    A name is the configuration's without ``wrapper+`` and ``:<reply>``
+    (``guarded`` selects ``wrapper+guarded:staged``). An unknown name is an error.
+    """
+    if not wanted:
+        return suite
+    short = {name: name.removeprefix("wrapper+").split(":")[0] for name in suite.configs}
+    unknown = wanted - set(short.values())
+    if unknown:
+        raise SystemExit(
+            f"--configs: no configuration {', '.join(sorted(unknown))} in {suite.name}; "
+            f"there are {', '.join(sorted(set(short.values()) - {'plain'}))}"
+        )
+    suite.configs = {
+        name: spec
+        for name, spec in suite.configs.items()
+        if name == "plain" or short[name] in wanted
+    }
+    return suite
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=20)
@@ -674,7 +704,18 @@ def main() -> None:
     parser.add_argument("--fetch-reply", default="staged-push-point")
     parser.add_argument("--no-fetch", action="store_true", help="skip the FetchPush suite")
     parser.add_argument("--no-minigrid", action="store_true", help="skip the DoorKey suite")
+    parser.add_argument(
+        "--configs",
+        default="",
+        help="comma-separated configurations to run (names without 'wrapper+' and "
+        "':<reply>', e.g. 'memo,guarded'); plain always runs. Default: all",
+    )
     args = parser.parse_args()
+    wanted = {c.strip() for c in args.configs.split(",") if c.strip()}
+
+    def chosen(suite: Suite) -> Suite:
+        return select_configs(suite, wanted)
+
     torch.set_num_threads(1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", BonusCollapseWarning)  # random values collapse on purpose
@@ -689,12 +730,13 @@ def main() -> None:
         f"array path {hot['arrays', 'warm']:.1f} / {hot['arrays', 'cold']:.1f}"
     )
     if not args.no_minigrid:
-        suite = minigrid_suite(args.replies)
+        suite = chosen(minigrid_suite(args.replies))
         breakdown(suite)
         run_suite(suite, args.rounds, args.steps, args.coef)
     if not args.no_fetch:
         fetch = fetch_suite(args.fetch_reply)
         if fetch is not None:
+            fetch = chosen(fetch)
             breakdown(fetch, calls=100)
             run_suite(fetch, args.rounds, args.fetch_steps, args.coef)
 

@@ -63,4 +63,12 @@ def test_timed_wrappers_give_the_same_rewards_as_the_plain_ones(bench):
     assert clock.progress > 0 and clock.wrapper > 0
     assert (clock.progress, clock.wrapper) == seen  # stopped: the library wrappers again
     assert "_values" not in clock.envs[0].__dict__ and "step_wait" not in timed.__dict__
-    assert "_progress_now" not in clock.envs[0].__dict__
+    for env in clock.envs:  # no timer left on the progress layer or the env inside it
+        assert not {"step", "reset"} & (set(env.__dict__) | set(env.env.__dict__))
+
+
+def test_configs_option_keeps_plain_and_the_named_configurations(bench):
+    suite = bench.select_configs(bench.minigrid_suite(["staged"]), {"memo", "guarded"})
+    assert list(suite.configs) == ["plain", "wrapper+memo:staged", "wrapper+guarded:staged"]
+    with pytest.raises(SystemExit, match="no configuration nonsense in minigrid/doorkey-8x8"):
+        bench.select_configs(bench.minigrid_suite(["staged"]), {"nonsense"})
