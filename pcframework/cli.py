@@ -552,8 +552,10 @@ def eval_cmd(
             checkpoint=checkpoint,
         )
     )
-    if res.get("status") != "ok":
-        raise ConfigError(f"evaluation failed: {res.get('error')}")
+    if res.get("status") != "ok":  # a result that could not be produced, as in pcf run
+        _echo_err(" ".join(f"evaluation failed: {res.get('error')}".split()))
+        typer.echo(str(spec.out_dir / eval_file))
+        raise typer.Exit(EXIT_NO_RESULT)
     typer.echo(
         f"{name}{at}: success {res['mean']:.3f} ± {res['std']:.3f} per seed {res['per_seed']}"
     )

@@ -41,10 +41,10 @@ def _eval(args: list[str], capsys) -> str:
     return capsys.readouterr().out
 
 
-def _error(args: list[str], capsys) -> str:
+def _error(args: list[str], capsys, code: int = 2) -> str:
     with pytest.raises(SystemExit) as info:
         main(["eval", *args])
-    assert info.value.code == 2
+    assert info.value.code == code
     err = capsys.readouterr().err.strip()
     assert err and "\n" not in err and "Traceback" not in err
     return err
@@ -125,8 +125,9 @@ def test_a_checkpoint_replaced_while_it_is_read_is_refused(run_dir, tmp_path, ca
     """steps.txt and the model disagree, as when a training swaps in a new checkpoint."""
     job = _copy(run_dir, tmp_path) / "candidates" / "c0"
     (job / "checkpoint" / "steps.txt").write_text("5\n")
-    err = _error([str(job.parents[1]), "--job", "c0", "--checkpoint"], capsys)
-    assert "changed while it was read" in err
+    # the evaluation ran and failed: no result, exit code 1 as for pcf run (not a user error)
+    err = _error([str(job.parents[1]), "--job", "c0", "--checkpoint"], capsys, code=1)
+    assert err.startswith("pcf: error: evaluation failed:") and "changed while it was read" in err
     # what was written records the failure, as a failed evaluation of pcf run does
     [written] = job.glob("reeval*.json")
     assert json.loads(written.read_text())["status"] == "failed"
