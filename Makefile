@@ -40,7 +40,7 @@ demo: $(DEMO_STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=20  # the slowest tests, to keep .ci/run under 15 minutes
 	$(VENV)/bin/mkdocs build --strict -q -d $(VENV)/site
 
 test-all: $(STAMP)
