@@ -5,8 +5,9 @@ of each run directory, from the files the job writes as it goes (never from the
 processes):
 
 - env steps done (``progress.json``) and of the last checkpoint (``checkpoint/steps.txt``);
-- training success: the last rolling value and the best one, and the env steps at which
-  it first reached 50 % and 90 % (``metrics.jsonl``, read with the same
+- training success: the last rolling value and the best one (over points with
+  ``MIN_EPISODES`` or more ended episodes, as for the steps to 50 % and 90 %), and the env
+  steps at which it first reached 50 % and 90 % (``metrics.jsonl``, read with the same
   :func:`~pcframework.train.callbacks.steps_to_success` as a finished job's result);
 - the count table's distinct keys and the bonus share of the summed reward
   (:func:`pcframework.train.diagnose.diagnose`);
@@ -31,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from pcframework.runs import checkpoint_steps, read_json, read_jsonl
-from pcframework.train.callbacks import steps_to_success
+from pcframework.train.callbacks import MIN_EPISODES, steps_to_success
 from pcframework.train.diagnose import diagnose
 
 
@@ -98,7 +99,11 @@ def job_status(
         "checkpoint_steps": checkpoint_steps(ckpt) if (ckpt / "steps.txt").is_file() else None,
         "finished": (job / "result.json").is_file(),
         "success_last": curve[-1]["success"] if curve else None,
-        "success_best": max(r["success"] for r in curve) if curve else None,
+        # as steps_to_success reads the curve: one lucky episode early on is not a best
+        "success_best": max(
+            (r["success"] for r in curve if int(r.get("episodes", 0)) >= MIN_EPISODES),
+            default=None,
+        ),
         "steps_to_50": steps_to_success(curve, 0.5),
         "steps_to_90": steps_to_success(curve, 0.9),
         "distinct_keys": (diag.get("count_table") or {}).get("distinct_keys"),

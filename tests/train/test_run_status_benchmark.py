@@ -49,7 +49,8 @@ def test_a_job_still_training_is_read_from_its_files(bench, tmp_path, capsys, mo
     status = bench.job_status(tmp_path / "run", "candidates", "c0", {"dist": 0.05}, 2000)
     assert status["env_steps"] == 2500 and status["checkpoint_steps"] == 2000
     assert not status["finished"]
-    assert (status["success_last"], status["success_best"]) == (0.1, 1.0)
+    # the best skips the point with too few episodes, as steps to 50 % and 90 % do
+    assert (status["success_last"], status["success_best"]) == (0.1, 0.6)
     assert (status["steps_to_50"], status["steps_to_90"]) == (1000, None)
     assert status["variables"]["dist"]["reached"] == pytest.approx(2 / 5)
     monkeypatch.setattr(sys, "argv", ["run_status", str(tmp_path / "run"), "--reach", "dist=0.05"])
