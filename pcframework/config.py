@@ -246,12 +246,13 @@ class EvalConfig(_Model):
     Attributes:
         seeds: Number of fresh evaluation seeds (paper: 5).
         episodes: Episodes per seed.
-        deterministic: Use the deterministic policy.
+        deterministic: Use the policy's deterministic action instead of sampling it;
+            ``None`` uses the task's default (``TrainingDefaults.deterministic_eval``).
     """
 
     seeds: int = Field(default=5, ge=1, le=MAX_EVAL_SEEDS)
     episodes: int = Field(default=20, ge=1, le=MAX_EVAL_EPISODES)
-    deterministic: bool = False
+    deterministic: bool | None = None
 
 
 class RunConfig(_Model):

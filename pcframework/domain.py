@@ -101,6 +101,9 @@ class TrainingDefaults(BaseModel):
         reward: Default reward settings (:class:`RewardDefaults`), under the user's.
         normalize_obs: Normalize the policy's observations by running statistics
             (``training.normalize_obs``).
+        deterministic_eval: Evaluate with the policy's deterministic action (the
+            mean of a Gaussian policy, the most likely of a categorical one) instead
+            of sampling it (``eval.deterministic``).
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -113,6 +116,7 @@ class TrainingDefaults(BaseModel):
     lambda_bonus: float = Field(default=0.01, ge=0)
     reward: RewardDefaults = Field(default_factory=RewardDefaults)
     normalize_obs: bool = False
+    deterministic_eval: bool = False
 
 
 class Task(BaseModel):

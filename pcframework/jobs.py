@@ -461,7 +461,8 @@ def _evaluate(job: JobSpec) -> dict[str, Any]:
     if load_env is not None:
         load_env.close()
     _close(program)
-    data = {"status": "ok", "job_id": job.job_id, **result.to_dict()}
+    data = {"status": "ok", "job_id": job.job_id, "deterministic": deterministic}
+    data.update(result.to_dict())
     if steps is not None:
         data["checkpoint_steps"] = steps
     write_json(out / job.eval_file, data)

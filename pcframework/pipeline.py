@@ -44,6 +44,7 @@ from pcframework.synthesis import (
 from pcframework.train.job import (
     JobSpec,
     RewardSpec,
+    eval_deterministic,
     job_done,
     job_result,
     job_spec,
@@ -113,6 +114,7 @@ def plan(config: RunConfig) -> dict[str, Any]:
         "baseline_env_steps": len(config.baselines) * steps,
         "eval_seeds": config.eval.seeds,
         "eval_episodes_per_seed": config.eval.episodes,
+        "eval_deterministic": eval_deterministic(config, task),
         "n_envs": train.n_envs,
         "algo": train.algo,
         "normalize_obs": train.normalize_obs,

@@ -322,8 +322,14 @@ def job_spec(
         call_timeout_s=config.program.call_timeout_s,
         worker_memory_mb=config.program.worker_memory_mb,
         eval_episodes=config.eval.episodes,
-        deterministic=config.eval.deterministic,
+        deterministic=eval_deterministic(config, task),
     )
+
+
+def eval_deterministic(config: RunConfig, task: Task) -> bool:
+    """Whether a job's evaluation uses the deterministic policy: the user's, else the task's."""
+    chosen = config.eval.deterministic
+    return task.training.deterministic_eval if chosen is None else chosen
 
 
 def read_result(path: Path) -> dict[str, Any]:

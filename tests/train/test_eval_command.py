@@ -131,3 +131,17 @@ def test_a_checkpoint_replaced_while_it_is_read_is_refused(run_dir, tmp_path, ca
     # what was written records the failure, as a failed evaluation of pcf run does
     [written] = job.glob("reeval*.json")
     assert json.loads(written.read_text())["status"] == "failed"
+
+
+def test_the_evaluation_records_its_policy_mode_and_the_run_config_sets_it(
+    run_dir, tmp_path, capsys
+):
+    copy = _copy(run_dir, tmp_path)
+    config = copy / "config.toml"
+    assert "deterministic" not in config.read_text()  # not set: the task's default (sampled)
+    _eval([str(copy), "--job", "c0"], capsys)
+    reeval = copy / "candidates" / "c0" / "reeval.json"
+    assert json.loads(reeval.read_text())["deterministic"] is False
+    config.write_text(config.read_text().replace("[eval]\n", "[eval]\ndeterministic = true\n"))
+    _eval([str(copy), "--job", "c0"], capsys)
+    assert json.loads(reeval.read_text())["deterministic"] is True

@@ -9,9 +9,9 @@ away from the object.
 Training defaults are starting points, not tuned results: SAC with HER
 (goal relabelling, 4 "future" goals per transition) for the goal-conditioned
 Fetch and Shadow-hand tasks, PPO with an MLP for Adroit (its observations are
-flat vectors without a goal). FetchPush is the exception: its reward and
-training defaults are the configuration that learned in the manipulation
-campaign (:data:`FETCH_PUSH_REWARD`).
+flat vectors without a goal). FetchPush and AdroitHandDoor are the exceptions:
+their reward and training defaults are the configurations measured in the
+manipulation campaign (:data:`FETCH_PUSH_REWARD`, :data:`ADROIT_DOOR_REWARD`).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from typing import Any
 
 from pcframework.domain import RewardDefaults, Task, TrainingDefaults
 
-__all__ = ["ADROIT_HOLD_STEPS", "FETCH_PUSH_REWARD", "build_tasks"]
+__all__ = ["ADROIT_DOOR_REWARD", "ADROIT_HOLD_STEPS", "FETCH_PUSH_REWARD", "build_tasks"]
 
 #: D4RL: an Adroit episode succeeds when the goal held on more than this many steps.
 ADROIT_HOLD_STEPS = {"door": 25, "hammer": 25, "relocate": 25, "pen": 20}
@@ -51,6 +51,20 @@ FETCH_PUSH_REWARD = RewardDefaults(
     ),
 )
 """FetchPush's reward default: the one configuration that learned in the campaign."""
+
+ADROIT_DOOR_REWARD = RewardDefaults(
+    binning="staged",
+    coef=0.1,
+    binning_params={"staged": {"done_threshold": 0.8}},
+    bonus_params={"inverse-sqrt": {"scope": "global"}},
+    note=(
+        "staged binning (done_threshold 0.8), global counts, coef 0.1, PPO on normalized "
+        "observations, evaluated with the deterministic policy: eval success 0.80 on 5 fresh "
+        "seeds after 3M env steps from scratch (0.32 with sampled actions), training seed 0 "
+        "only; campaign run 13 (docs/benchmarks.md), the one Adroit configuration measured"
+    ),
+)
+"""AdroitHandDoorSparse's reward default: the configuration of campaign run 13."""
 
 _FETCH_NOTE = (
     "Episodes last 50 steps; success is judged at the final step only. The reward is "
@@ -94,14 +108,23 @@ def _her(
     )
 
 
-def _adroit_training() -> TrainingDefaults:
+def _adroit_training(
+    total_steps: int = 2_000_000,
+    *,
+    reward: RewardDefaults | None = None,
+    normalize_obs: bool = False,
+    deterministic_eval: bool = False,
+) -> TrainingDefaults:
     return TrainingDefaults(
         algo="PPO",
         policy="MlpPolicy",
         hyperparams={"n_steps": 512, "batch_size": 256, "gamma": 0.99, "learning_rate": 3e-4},
         n_envs=8,
-        total_steps=2_000_000,
+        total_steps=total_steps,
         lambda_bonus=0.01,
+        reward=reward or RewardDefaults(),
+        normalize_obs=normalize_obs,
+        deterministic_eval=deterministic_eval,
     )
 
 
@@ -164,7 +187,9 @@ def build_tasks() -> list[Task]:
             description="With the 24-DoF Adroit hand on a movable arm, grab the door "
             "handle, turn it to undo the latch and swing the door open to a hinge "
             "angle of at least 1.35 rad.",
-            training=_adroit_training(),
+            training=_adroit_training(
+                3_000_000, reward=ADROIT_DOOR_REWARD, normalize_obs=True, deterministic_eval=True
+            ),
             prompt_notes=_adroit_note("door"),
         ),
         Task(
