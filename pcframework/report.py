@@ -122,6 +122,10 @@ def build_report(run_dir: str | Path) -> dict[str, Any]:
             "eval_seeds": ev.get("seeds", []),
             "eval_per_seed": ev.get("per_seed"),
             "eval_episodes_per_seed": ev.get("episodes"),
+            # True: the policy's mean (or most likely) action; None: not recorded (older runs)
+            "eval_deterministic": ev.get("deterministic")
+            if type(ev.get("deterministic")) is bool
+            else None,
             "error": ev.get("error"),
         }
     k_full = None
@@ -208,6 +212,9 @@ def _problems(
     return error, problems
 
 
+_EVAL_MODE = {True: ", the policy's mean action", False: ", sampled actions"}
+
+
 def _fmt(x: Any, digits: int = 2) -> str:
     if x is None:
         return "-"
@@ -239,7 +246,8 @@ def render_markdown(report: dict[str, Any]) -> str:
             f"Selected candidate **{sel['id']}**: evaluation success "
             f"**{_fmt(sel['eval_success_mean'])} ± {_fmt(sel['eval_success_std'])}** "
             f"over {len(sel.get('eval_seeds') or [])} fresh seeds "
-            f"({sel.get('eval_episodes_per_seed') or '-'} episodes each).",
+            f"({sel.get('eval_episodes_per_seed') or '-'} episodes each"
+            f"{_EVAL_MODE.get(sel.get('eval_deterministic'), '')}).",
             "",
         ]
     else:

@@ -145,3 +145,9 @@ def test_the_evaluation_records_its_policy_mode_and_the_run_config_sets_it(
     config.write_text(config.read_text().replace("[eval]\n", "[eval]\ndeterministic = true\n"))
     _eval([str(copy), "--job", "c0"], capsys)
     assert json.loads(reeval.read_text())["deterministic"] is True
+
+
+def test_the_report_says_how_the_policy_acted_in_its_evaluation(run_dir):
+    report = json.loads((run_dir / "report.json").read_text())
+    assert report["selected"]["eval_deterministic"] is False  # MiniGrid's default: sampled
+    assert "episodes each, sampled actions)." in (run_dir / "report.md").read_text()
