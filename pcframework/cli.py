@@ -552,8 +552,11 @@ def eval_cmd(
             checkpoint=checkpoint,
         )
     )
-    if res.get("status") != "ok":  # a result that could not be produced, as in pcf run
-        _echo_err(" ".join(f"evaluation failed: {res.get('error')}".split()))
+    if res.get("status") != "ok":
+        line = " ".join(f"evaluation failed: {res.get('error')}".split())
+        if res.get("error_class"):  # the run's files or config (it may come from elsewhere)
+            raise ConfigError(line)
+        _echo_err(line)  # anything else: a result that could not be produced, as in pcf run
         typer.echo(str(spec.out_dir / eval_file))
         raise typer.Exit(EXIT_NO_RESULT)
     typer.echo(

@@ -486,8 +486,13 @@ def execute_job(job: JobSpec) -> dict[str, Any]:
         if job.kind == "eval":
             return _evaluate(job)
         raise ValueError(f"unknown job kind {job.kind!r}")
-    except PcfError as exc:
-        result = {"status": "failed", "job_id": job.job_id, "error": str(exc)}
+    except PcfError as exc:  # something the user can fix: its class says which kind
+        result = {
+            "status": "failed",
+            "job_id": job.job_id,
+            "error": str(exc),
+            "error_class": type(exc).__name__,
+        }
     except Exception as exc:  # noqa: BLE001 - one job's failure must not end the run
         import traceback
 

@@ -125,12 +125,28 @@ def test_a_checkpoint_replaced_while_it_is_read_is_refused(run_dir, tmp_path, ca
     """steps.txt and the model disagree, as when a training swaps in a new checkpoint."""
     job = _copy(run_dir, tmp_path) / "candidates" / "c0"
     (job / "checkpoint" / "steps.txt").write_text("5\n")
-    # the evaluation ran and failed: no result, exit code 1 as for pcf run (not a user error)
-    err = _error([str(job.parents[1]), "--job", "c0", "--checkpoint"], capsys, code=1)
+    # a run directory to fix (it may come from elsewhere): exit code 2, one line
+    err = _error([str(job.parents[1]), "--job", "c0", "--checkpoint"], capsys)
     assert err.startswith("pcf: error: evaluation failed:") and "changed while it was read" in err
     # what was written records the failure, as a failed evaluation of pcf run does
     [written] = job.glob("reeval*.json")
     assert json.loads(written.read_text())["status"] == "failed"
+
+
+def test_an_evaluation_that_breaks_unexpectedly_exits_1_with_one_line(
+    run_dir, tmp_path, capsys, monkeypatch
+):
+    import pcframework.jobs
+
+    def broken(job):
+        raise RuntimeError("the evaluation env is broken")
+
+    monkeypatch.setattr(pcframework.jobs, "_evaluate", broken)
+    copy = _copy(run_dir, tmp_path)
+    err = _error([str(copy), "--job", "c0"], capsys, code=1)  # no result, as in pcf run
+    assert err == "pcf: error: evaluation failed: RuntimeError: the evaluation env is broken"
+    written = json.loads((copy / "candidates" / "c0" / "reeval.json").read_text())
+    assert written["status"] == "failed" and "error_class" not in written
 
 
 def test_the_evaluation_records_its_policy_mode_and_the_run_config_sets_it(
