@@ -23,7 +23,11 @@ def bench():
 
 @pytest.mark.parametrize("coef", [0.0, 0.01])
 def test_tiny_suite_reports_costs_shares_and_memo_hits(bench, capsys, coef):
-    suite = bench.minigrid_suite(["minimal"])
+    # the configurations the columns are checked on, and the guarded one pcf run uses
+    # (the other guarded variants differ only in the worker's policy or batching)
+    suite = bench.select_configs(
+        bench.minigrid_suite(["minimal"]), {"free", "sandbox", "memo", "guarded"}
+    )
     suite.n_envs = 2
     suite.ppo_kwargs = {"n_steps": 32, "batch_size": 32, "n_epochs": 1}
     bench.run_suite(suite, rounds=2, steps=64, coef=coef)
