@@ -47,7 +47,9 @@ FETCH_PUSH_REWARD = RewardDefaults(
         "BonusHerReplayBuffer on normalized observations: 90 % training success in a median "
         "0.46 of HER alone's env steps over training seeds 0, 1, 2 (0.40, 0.51, 0.46); eval "
         "success on 5 fresh seeds at 100k env steps 0.84, 0.78 and 0.86 against 0.11, 0.18 "
-        "and 0.13 for HER alone; campaign runs 8, 10 and 11 (docs/benchmarks.md)"
+        "and 0.13 for HER alone; campaign runs 8, 10 and 11 (docs/benchmarks.md). Trained "
+        "to 1M by pcf run with these defaults on a fresh clone (run 12): eval success 1.00 "
+        "on 3 fresh seeds"
     ),
 )
 """FetchPush's reward default: the one configuration that learned in the campaign."""
