@@ -63,7 +63,8 @@ ADROIT_DOOR_REWARD = RewardDefaults(
         "staged binning (done_threshold 0.8), global counts, coef 0.1, PPO on normalized "
         "observations, evaluated with the deterministic policy: eval success 0.80 on 5 fresh "
         "seeds after 3M env steps from scratch (0.32 with sampled actions), training seed 0 "
-        "only; campaign run 13 (docs/benchmarks.md), the one Adroit configuration measured"
+        "only; campaign run 13 (docs/benchmarks.md), the one Adroit configuration measured; "
+        "sparse PPO with the same settings and seed: 0.08"
     ),
 )
 """AdroitHandDoorSparse's reward default: the configuration of campaign run 13."""
