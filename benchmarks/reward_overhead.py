@@ -655,25 +655,36 @@ def fetch_suite(reply: str) -> Suite | None:
     )
 
 
+# every configuration name --configs takes, across both suites
+KNOWN_CONFIGS = frozenset(
+    {"free", "python", "sandbox", "memo", "guarded", "guarded-preempt", "guarded-batch"}
+)
+
+
+def short_name(config: str) -> str:
+    """A configuration's name without ``wrapper+`` and ``:<reply>`` (as ``--configs`` takes it)."""
+    return config.removeprefix("wrapper+").split(":")[0]
+
+
 def select_configs(suite: Suite, wanted: set[str]) -> Suite:
     """``suite`` with plain and the configurations named in ``wanted`` only (all if empty).
 
-    A name is the configuration's without ``wrapper+`` and ``:<reply>``
-    (``guarded`` selects ``wrapper+guarded:staged``). An unknown name is an error.
+    A name is the configuration's :func:`short_name` (``guarded`` selects
+    ``wrapper+guarded:staged``). A name in :data:`KNOWN_CONFIGS` that this suite does
+    not have selects nothing here (``free`` is DoorKey's only); any other name is an error.
     """
     if not wanted:
         return suite
-    short = {name: name.removeprefix("wrapper+").split(":")[0] for name in suite.configs}
-    unknown = wanted - set(short.values())
+    unknown = wanted - KNOWN_CONFIGS
     if unknown:
         raise SystemExit(
-            f"--configs: no configuration {', '.join(sorted(unknown))} in {suite.name}; "
-            f"there are {', '.join(sorted(set(short.values()) - {'plain'}))}"
+            f"--configs: no configuration {', '.join(sorted(unknown))}; "
+            f"there are {', '.join(sorted(KNOWN_CONFIGS))}"
         )
     suite.configs = {
         name: spec
         for name, spec in suite.configs.items()
-        if name == "plain" or short[name] in wanted
+        if name == "plain" or short_name(name) in wanted
     }
     return suite
 
@@ -712,10 +723,7 @@ def main() -> None:
     )
     args = parser.parse_args()
     wanted = {c.strip() for c in args.configs.split(",") if c.strip()}
-
-    def chosen(suite: Suite) -> Suite:
-        return select_configs(suite, wanted)
-
+    select_configs(Suite("", lambda: None, lambda e: e, {}, 0, ""), wanted)  # names, up front
     torch.set_num_threads(1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", BonusCollapseWarning)  # random values collapse on purpose
@@ -730,13 +738,13 @@ def main() -> None:
         f"array path {hot['arrays', 'warm']:.1f} / {hot['arrays', 'cold']:.1f}"
     )
     if not args.no_minigrid:
-        suite = chosen(minigrid_suite(args.replies))
+        suite = select_configs(minigrid_suite(args.replies), wanted)
         breakdown(suite)
         run_suite(suite, args.rounds, args.steps, args.coef)
     if not args.no_fetch:
         fetch = fetch_suite(args.fetch_reply)
         if fetch is not None:
-            fetch = chosen(fetch)
+            fetch = select_configs(fetch, wanted)
             breakdown(fetch, calls=100)
             run_suite(fetch, args.rounds, args.fetch_steps, args.coef)
 

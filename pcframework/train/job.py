@@ -201,6 +201,11 @@ class JobSpec(BaseModel):
 def training_settings(config: RunConfig, task: Task) -> TrainingSettings:
     """The training settings of a run's jobs: the task's defaults under the user's.
 
+    The user's hyperparameters are merged over the task's, except where the user
+    names another algorithm than the task's: the task's hyperparameters are that
+    algorithm's (a replay buffer for SAC means nothing to PPO), so only the user's
+    are kept.
+
     Args:
         config: The run config.
         task: The task.
@@ -210,10 +215,12 @@ def training_settings(config: RunConfig, task: Task) -> TrainingSettings:
     """
     d = task.training
     t = config.training
-    hyper = dict(d.hyperparams)
+    algo = t.algo or d.algo
+    same_algo = algo.upper() == d.algo.upper()
+    hyper = dict(d.hyperparams) if same_algo else {}
     hyper.update(t.hyperparams)
     return TrainingSettings(
-        algo=t.algo or d.algo,
+        algo=algo,
         policy=d.policy,
         steps=t.steps or d.total_steps,
         n_envs=t.n_envs or d.n_envs,

@@ -136,6 +136,22 @@ def test_training_settings_are_typed():
     assert train.steps == 512 and train.n_envs == task.training.n_envs
 
 
+def test_the_tasks_hyperparams_go_only_to_the_tasks_algorithm():
+    task = get_task(TASK)
+    assert task.training.algo == "PPO" and task.training.hyperparams  # what this test needs
+    # the same algorithm (in any case): the user's keys over the task's
+    same = training_settings(
+        RunConfig(training={"algo": "ppo", "hyperparams": {"n_epochs": 7}}), task
+    )
+    assert same.hyperparams == {**task.training.hyperparams, "n_epochs": 7}
+    # another algorithm: the task's keys were PPO's, so only the user's are left
+    other = training_settings(
+        RunConfig(training={"algo": "A2C", "hyperparams": {"n_steps": 8}}), task
+    )
+    assert other.algo == "A2C" and other.hyperparams == {"n_steps": 8}
+    assert training_settings(RunConfig(training={"algo": "A2C"}), task).hyperparams == {}
+
+
 # -- pcf run, pcf train and pcf eval build the same jobs ------------------------------------
 class _Recorder:
     """An executor that records the jobs it is handed and runs none of them."""

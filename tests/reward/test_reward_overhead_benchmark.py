@@ -74,5 +74,13 @@ def test_timed_wrappers_give_the_same_rewards_as_the_plain_ones(bench):
 def test_configs_option_keeps_plain_and_the_named_configurations(bench):
     suite = bench.select_configs(bench.minigrid_suite(["staged"]), {"memo", "guarded"})
     assert list(suite.configs) == ["plain", "wrapper+memo:staged", "wrapper+guarded:staged"]
-    with pytest.raises(SystemExit, match="no configuration nonsense in minigrid/doorkey-8x8"):
+    with pytest.raises(SystemExit, match="no configuration nonsense; there are free, guarded"):
         bench.select_configs(bench.minigrid_suite(["staged"]), {"nonsense"})
+    # a DoorKey-only name selects nothing in a suite without it, instead of failing there
+    fetch_like = bench.Suite("fetch", lambda: None, lambda e: e, {"plain": None}, 1, "MlpPolicy")
+    assert list(bench.select_configs(fetch_like, {"free", "memo"}).configs) == ["plain"]
+
+
+def test_every_configuration_name_is_known(bench):
+    names = {bench.short_name(c) for c in bench.minigrid_suite(["staged"]).configs} - {"plain"}
+    assert names == bench.KNOWN_CONFIGS  # DoorKey has them all; FetchPush a subset
