@@ -51,8 +51,10 @@ Configurations:
 FetchPush (8 envs, PPO MultiInputPolicy, n_steps 128, batch 256) runs the same way
 (plain vs a sandboxed reference reply, memo off and on) when the MuJoCo plugin works;
 otherwise it is skipped with a message. Also printed: the CPU cost of the wrapper's core
-on fixed arrays and, per env step, of the env and of each progress function on one
-fixed state (where a memo always hits after the first call).
+on fixed arrays; per env step, of the env and of each progress function on one fixed
+state (where a memo always hits after the first call); and the CPU cost of one DoorKey
+program call (what a memo miss pays) in process and in the guarded worker, back to back
+and with the caches full of other data (:func:`request_cost`).
 
 Run::
 
@@ -450,6 +452,79 @@ def hot_path_us(
     return spent / iters * 1e6
 
 
+def _process_cpu(pid: int) -> float:
+    """CPU seconds of the live process ``pid`` (clock-tick resolution), from ``/proc``."""
+    with open(f"/proc/{pid}/stat", encoding="ascii") as fh:
+        fields = fh.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def request_cost(
+    reply: str = "staged", calls: int = 300, rounds: int = 5, evict_mb: int = 32
+) -> dict[str, list[float]]:
+    """CPU microseconds per program call on DoorKey, in process and in the guarded worker.
+
+    The calls are the program's on ``calls`` states of random play (one layout per
+    episode, so the feature library's caches hold as in training). Each way is timed
+    back to back and "spaced": with ``evict_mb`` of memory streamed (untimed) before
+    every call, as a miss comes between env steps and PPO updates in training, with
+    the caches full of other data. The job's CPU time is timed around each call
+    alone; the worker's is its whole CPU time over the loop (it computes nothing
+    while the memory streams). The ways run interleaved, ``rounds`` times.
+
+    Returns:
+        Per way (``"in process"``, ``"guarded"``, each ``"back to back"`` or
+        ``"spaced"``), the microseconds per call of each round.
+    """
+    import pcframework as pcf
+    from pcframework.program.guarded import GuardedProgram
+    from pcframework.registry import domain_of
+
+    task = pcf.get_task("minigrid/doorkey-8x8")
+    domain = domain_of(task)
+    found = [r for r in domain.reference_replies(task) if reply in (r.note or "")]
+    program = pcf.compile_program(found[0].text, task)
+    env = domain.make_env(task)
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    states = []
+    for _ in range(calls):
+        _, _, terminated, truncated, _ = env.step(int(rng.integers(0, 7)))
+        states.append(domain.snapshot(env, task))
+        if terminated or truncated:
+            env.reset()
+    env.close()
+    guard = GuardedProgram(program)
+    ways: dict[str, tuple[Callable[[Any], Any], int | None]] = {
+        "in process": (program, None),
+        "guarded": (lambda state: guard.collect([guard.submit(state)]), guard._pid),
+    }
+    evict = np.ones(evict_mb * (1 << 20) // 8)
+    clock = time.process_time
+    out: dict[str, list[float]] = {}
+    try:
+        for fn, _pid in ways.values():  # warm-up: imports, the worker's first calls
+            for state in states[:20]:
+                fn(state)
+        for _ in range(rounds):
+            for way, (fn, pid) in ways.items():
+                for spaced in (False, True):
+                    job = 0.0
+                    worker0 = _process_cpu(pid) if pid is not None else 0.0
+                    for state in states:
+                        if spaced:
+                            evict.sum()
+                        t0 = clock()
+                        fn(state)
+                        job += clock() - t0
+                    worker = _process_cpu(pid) - worker0 if pid is not None else 0.0
+                    label = f"{way}, {'spaced' if spaced else 'back to back'}"
+                    out.setdefault(label, []).append((job + worker) / len(states) * 1e6)
+    finally:
+        guard.close()
+    return out
+
+
 def breakdown(suite: Suite, calls: int = 400) -> None:
     """CPU microseconds per env step of ``env.step`` and of each configuration's progress_of."""
     env = suite.make()
@@ -738,6 +813,12 @@ def main() -> None:
         f"array path {hot['arrays', 'warm']:.1f} / {hot['arrays', 'cold']:.1f}"
     )
     if not args.no_minigrid:
+        per_call = request_cost()
+        print(
+            "DoorKey program call, cpu-us per call, job + worker (median of 5 rounds; spaced: 32 MB "
+            "of memory streamed before each call, untimed): "
+            + ", ".join(f"{way} {statistics.median(v):.0f}" for way, v in per_call.items())
+        )
         suite = select_configs(minigrid_suite(args.replies), wanted)
         breakdown(suite)
         run_suite(suite, args.rounds, args.steps, args.coef)

@@ -84,3 +84,14 @@ def test_configs_option_keeps_plain_and_the_named_configurations(bench):
 def test_every_configuration_name_is_known(bench):
     names = {bench.short_name(c) for c in bench.minigrid_suite(["staged"]).configs} - {"plain"}
     assert names == bench.KNOWN_CONFIGS  # DoorKey has them all; FetchPush a subset
+
+
+def test_request_cost_times_each_way_back_to_back_and_spaced(bench):
+    out = bench.request_cost(calls=12, rounds=2, evict_mb=1)
+    assert set(out) == {
+        f"{way}, {spacing}"
+        for way in ("in process", "guarded")
+        for spacing in ("back to back", "spaced")
+    }
+    for per_round in out.values():
+        assert len(per_round) == 2 and all(us > 0 for us in per_round)
