@@ -518,6 +518,14 @@ def eval_cmd(
         bool,
         typer.Option("--checkpoint", help="the job's last checkpoint, not its final model"),
     ] = False,
+    deterministic: Annotated[
+        bool | None,
+        typer.Option(
+            "--deterministic/--sampled",
+            help="the policy's deterministic action (a Gaussian's mean) or sampled actions "
+            "(default: the run's eval.deterministic, else the task's)",
+        ),
+    ] = None,
 ) -> None:
     """Evaluate a trained policy of RUN_DIR again on fresh seeds (the selected one by default)."""
     from pcframework.config import config_for_eval, load_config
@@ -544,14 +552,18 @@ def eval_cmd(
             f"{name} in {run_dir} has no final model (still training?); "
             "evaluate its last checkpoint with --checkpoint"
         )
-    res = execute_job(
-        spec.evaluation(
-            eval_seeds(cfg.seed, seeds or cfg.eval.seeds),
-            episodes=episodes or cfg.eval.episodes,
-            eval_file=eval_file,
-            checkpoint=checkpoint,
+    if deterministic is not None:  # chosen here: its own file, beside the run's own mode's
+        eval_file = eval_file.replace(
+            ".json", "-deterministic.json" if deterministic else "-sampled.json"
         )
+    evaluation = spec.evaluation(
+        eval_seeds(cfg.seed, seeds or cfg.eval.seeds),
+        episodes=episodes or cfg.eval.episodes,
+        eval_file=eval_file,
+        checkpoint=checkpoint,
+        deterministic=deterministic,
     )
+    res = execute_job(evaluation)
     if res.get("status") != "ok":
         line = " ".join(f"evaluation failed: {res.get('error')}".split())
         if res.get("error_class"):  # the run's files or config (it may come from elsewhere)
@@ -559,8 +571,11 @@ def eval_cmd(
         _echo_err(line)  # anything else: a result that could not be produced, as in pcf run
         typer.echo(str(spec.out_dir / eval_file))
         raise typer.Exit(EXIT_NO_RESULT)
+    mode = ""
+    if deterministic is not None:
+        mode = ", deterministic actions" if deterministic else ", sampled actions"
     typer.echo(
-        f"{name}{at}: success {res['mean']:.3f} ± {res['std']:.3f} per seed {res['per_seed']}"
+        f"{name}{at}{mode}: success {res['mean']:.3f} ± {res['std']:.3f} per seed {res['per_seed']}"
     )
     typer.echo(str(spec.out_dir / eval_file))
 

@@ -170,6 +170,7 @@ class JobSpec(BaseModel):
         episodes: int | None = None,
         eval_file: str | None = None,
         checkpoint: bool = False,
+        deterministic: bool | None = None,
     ) -> JobSpec:
         """The evaluation of this job's policy on ``seeds``.
 
@@ -178,6 +179,8 @@ class JobSpec(BaseModel):
             episodes: Episodes per seed (default: this spec's).
             eval_file: Where in ``out_dir`` to write the result (default: this spec's).
             checkpoint: Evaluate the last checkpoint instead of the final model.
+            deterministic: Evaluate the deterministic policy, or sample actions
+                (default: this spec's).
 
         Returns:
             A copy of kind ``"eval"``.
@@ -191,6 +194,8 @@ class JobSpec(BaseModel):
             update["eval_episodes"] = int(episodes)
         if eval_file is not None:
             update["eval_file"] = eval_file
+        if deterministic is not None:
+            update["deterministic"] = bool(deterministic)
         return self._copy(update)
 
     def _copy(self, update: dict[str, Any]) -> JobSpec:

@@ -163,6 +163,25 @@ def test_the_evaluation_records_its_policy_mode_and_the_run_config_sets_it(
     assert json.loads(reeval.read_text())["deterministic"] is True
 
 
+def test_deterministic_and_sampled_choose_the_mode_and_write_their_own_files(
+    run_dir, tmp_path, capsys
+):
+    copy = _copy(run_dir, tmp_path)
+    folder = copy / "candidates" / "c0"
+    out = _eval([str(copy), "--job", "c0", "--deterministic"], capsys)
+    assert out.startswith("c0, deterministic actions: success ")
+    assert out.strip().endswith(str(folder / "reeval-deterministic.json"))
+    assert json.loads((folder / "reeval-deterministic.json").read_text())["deterministic"] is True
+    out = _eval([str(copy), "--job", "c0", "--sampled", "--checkpoint"], capsys)
+    assert ", sampled actions: success " in out and "at its checkpoint of" in out
+    sampled = next(folder.glob("reeval-*-sampled.json"))  # reeval-STEPS-sampled.json
+    assert json.loads(sampled.read_text())["deterministic"] is False
+    assert not (folder / "reeval.json").exists()  # the run's own mode's file is not touched
+    # without either, the run's mode (MiniGrid's default: sampled), to reeval.json
+    _eval([str(copy), "--job", "c0"], capsys)
+    assert json.loads((folder / "reeval.json").read_text())["deterministic"] is False
+
+
 def test_the_report_says_how_the_policy_acted_in_its_evaluation(run_dir):
     report = json.loads((run_dir / "report.json").read_text())
     assert report["selected"]["eval_deterministic"] is False  # MiniGrid's default: sampled
