@@ -30,7 +30,7 @@ __all__ = [
 ]
 
 UNGUARDED_MAIN_EXIT = 86
-"""Exit code of a spawned worker that found ``pcf.run`` called while it imported the script."""
+"""Exit code of a job process that found ``pcf.run`` called while it imported the script."""
 
 UNGUARDED_MAIN_MESSAGE = (
     "the script that calls pcf.run() runs it at module level: spawned training workers import "
@@ -63,20 +63,57 @@ class Executor(Protocol):
         ...
 
 
+#: Modules every job imports, loaded once by the fork server (see :func:`_context`).
+PRELOAD = ("torch", "stable_baselines3", "gymnasium", "pcframework.jobs")
+
+
+def _context() -> Any:
+    """The multiprocessing context jobs start in.
+
+    ``forkserver`` where the platform has it: a server process, started once per
+    run, imports :data:`PRELOAD` and forks each job from there, so a job does not
+    spend seconds importing torch and SB3 again (measured: a test run of five
+    short jobs took 32 s instead of 55 s). Like a spawned process, a job gets the
+    parent's ``sys.path``, working directory and main module, and nothing of its
+    memory; it also gets the parent's environment as it is when the job starts
+    (:func:`_child`). Elsewhere, ``spawn``.
+    """
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(list(PRELOAD))  # no effect once the server runs
+    return ctx
+
+
 def _exit_with_parent(parent: int) -> None:
-    """End this worker when the parent process is gone (killed runs leave no orphans)."""
+    """End this worker when the parent process is gone (killed runs leave no orphans).
+
+    The parent is the process that started the job, not the fork server the job
+    was forked from, so it is watched by its pid.
+    """
     import threading
 
     def watch() -> None:
         while True:
-            if os.getppid() != parent:
+            try:
+                os.kill(parent, 0)
+            except OSError:  # gone (or its pid taken by a process not ours)
                 os._exit(1)
             time.sleep(1.0)
 
     threading.Thread(target=watch, daemon=True, name="pcf-parent-watch").start()
 
 
-def _child(fn: JobFn[Any], payload: Any, out: Any, parent: int | None = None) -> None:
+def _child(
+    fn: JobFn[Any],
+    payload: Any,
+    out: Any,
+    parent: int | None = None,
+    environ: dict[str, str] | None = None,
+) -> None:
+    if environ is not None:  # the parent's now, not the fork server's from its start
+        os.environ.clear()
+        os.environ.update(environ)
     if parent is not None:
         _exit_with_parent(parent)
     try:
@@ -91,7 +128,7 @@ def _child(fn: JobFn[Any], payload: Any, out: Any, parent: int | None = None) ->
 
 
 class LocalExecutor:
-    """One spawned process per job, at most ``workers`` at a time.
+    """One process per job, at most ``workers`` at a time (see :func:`_context`).
 
     Args:
         workers: Parallel processes (default: :func:`default_workers`).
@@ -106,7 +143,7 @@ class LocalExecutor:
         """Run the jobs; see :class:`Executor`."""
         if not payloads:
             return []
-        ctx = mp.get_context("spawn")
+        ctx = _context()
         results: list[dict[str, Any] | None] = [None] * len(payloads)
         pending = list(range(len(payloads)))
         running: dict[int, tuple[Any, Any]] = {}
@@ -134,7 +171,9 @@ class LocalExecutor:
                 i = pending.pop(0)
                 q = ctx.Queue()
                 proc = ctx.Process(
-                    target=_child, args=(fn, payloads[i], q, os.getpid()), daemon=False
+                    target=_child,
+                    args=(fn, payloads[i], q, os.getpid(), dict(os.environ)),
+                    daemon=False,
                 )
                 proc.start()
                 running[i] = (proc, q)

@@ -75,3 +75,27 @@ def test_workers_exit_when_the_parent_is_killed(tmp_path):
     else:
         os.kill(child, signal.SIGKILL)
         raise AssertionError("worker outlived its parent")
+
+
+def _environ_and_cwd(payload):
+    return {"status": "ok", "value": os.environ.get("PCF_TEST_EXECUTOR_VAR"), "cwd": os.getcwd()}
+
+
+def test_a_job_sees_the_parents_environment_and_directory_when_it_starts(tmp_path, monkeypatch):
+    """Jobs fork from a server started once; what the parent changed since still reaches them."""
+    monkeypatch.delenv("PCF_TEST_EXECUTOR_VAR", raising=False)
+    first = LocalExecutor(1).map(_environ_and_cwd, [{}])  # starts the fork server
+    assert first[0]["value"] is None
+    monkeypatch.setenv("PCF_TEST_EXECUTOR_VAR", "set later")
+    monkeypatch.chdir(tmp_path)
+    later = LocalExecutor(1).map(_environ_and_cwd, [{}])
+    assert later[0]["value"] == "set later" and later[0]["cwd"] == str(tmp_path)
+
+
+def test_jobs_fork_from_a_preloaded_server_where_the_platform_can():
+    import multiprocessing as mp
+
+    from pcframework.train.executors import _context
+
+    method = _context().get_start_method()
+    assert method == ("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
