@@ -105,6 +105,7 @@ def collect(
     preset = preset.get("preset", "progress-counts")
     methods[preset + (f" ({label})" if label else "")] = {
         "eval_success": sel.get("eval_success_mean"),
+        "eval_deterministic": sel.get("eval_deterministic"),
         "steps_to_50": cand.get("steps_to_50"),
         "steps_to_90": cand.get("steps_to_90"),
         "env_steps": cand.get("env_steps"),
@@ -115,6 +116,7 @@ def collect(
     for b in rep["baselines"]:
         methods[b["name"]] = {
             "eval_success": b.get("eval_success_mean"),
+            "eval_deterministic": b.get("eval_deterministic"),
             "steps_to_50": b.get("steps_to_50"),
             "steps_to_90": b.get("steps_to_90"),
             "env_steps": b.get("env_steps"),

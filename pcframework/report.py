@@ -106,6 +106,7 @@ def build_report(run_dir: str | Path) -> dict[str, Any]:
                 "eval_success_mean": ev.get("mean"),
                 "eval_success_std": ev.get("std"),
                 "eval_per_seed": ev.get("per_seed"),
+                "eval_deterministic": _eval_mode(ev),
                 "error": result.get("error") or ev.get("error"),
             }
         )
@@ -122,10 +123,7 @@ def build_report(run_dir: str | Path) -> dict[str, Any]:
             "eval_seeds": ev.get("seeds", []),
             "eval_per_seed": ev.get("per_seed"),
             "eval_episodes_per_seed": ev.get("episodes"),
-            # True: the policy's mean (or most likely) action; None: not recorded (older runs)
-            "eval_deterministic": ev.get("deterministic")
-            if type(ev.get("deterministic")) is bool
-            else None,
+            "eval_deterministic": _eval_mode(ev),
             "error": ev.get("error"),
         }
     k_full = None
@@ -155,6 +153,15 @@ def build_report(run_dir: str | Path) -> dict[str, Any]:
     if isinstance(rounds, list) and rounds:
         report["rounds"] = [r for r in rounds if isinstance(r, dict)]
     return report
+
+
+def _eval_mode(ev: dict[str, Any]) -> bool | None:
+    """An evaluation's mode: its ``deterministic`` where recorded, else ``None`` (older runs).
+
+    True is the policy's mean (or most likely) action, False sampled actions.
+    """
+    mode = ev.get("deterministic")
+    return mode if type(mode) is bool else None
 
 
 def _diagnosis(job: Path) -> dict[str, Any] | None:

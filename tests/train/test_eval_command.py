@@ -185,4 +185,5 @@ def test_deterministic_and_sampled_choose_the_mode_and_write_their_own_files(
 def test_the_report_says_how_the_policy_acted_in_its_evaluation(run_dir):
     report = json.loads((run_dir / "report.json").read_text())
     assert report["selected"]["eval_deterministic"] is False  # MiniGrid's default: sampled
+    assert [b["eval_deterministic"] for b in report["baselines"]] == [False]  # sparse, alike
     assert "episodes each, sampled actions)." in (run_dir / "report.md").read_text()
