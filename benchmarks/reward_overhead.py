@@ -815,8 +815,8 @@ def main() -> None:
     if not args.no_minigrid:
         per_call = request_cost()
         print(
-            "DoorKey program call, cpu-us per call, job + worker (median of 5 rounds; spaced: 32 MB "
-            "of memory streamed before each call, untimed): "
+            "DoorKey program call, cpu-us per call, job + worker (median of 5 rounds; "
+            "spaced: 32 MB of memory streamed before each call, untimed): "
             + ", ".join(f"{way} {statistics.median(v):.0f}" for way, v in per_call.items())
         )
         suite = select_configs(minigrid_suite(args.replies), wanted)
