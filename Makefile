@@ -41,7 +41,7 @@ demo: $(DEMO_STAMP)
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q --durations=20  # the slowest tests, to keep .ci/run under 15 minutes
-	$(VENV)/bin/mkdocs build --strict -q -d $(VENV)/site
+	$(VENV)/bin/mkdocs build --strict -d $(VENV)/site  # no -q: it hides the warnings strict fails on
 
 test-all: $(STAMP)
 	$(PY) -m pytest -q -m ""
