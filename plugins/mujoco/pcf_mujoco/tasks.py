@@ -61,13 +61,14 @@ ADROIT_DOOR_REWARD = RewardDefaults(
     bonus_params={"inverse-sqrt": {"scope": "global"}},
     note=(
         "staged binning (done_threshold 0.8), global counts, coef 0.1, PPO on normalized "
-        "observations, evaluated with the deterministic policy: eval success 0.80 on 5 fresh "
-        "seeds after 3M env steps from scratch (0.32 with sampled actions), training seed 0 "
-        "only; campaign run 13 (docs/benchmarks.md), the one Adroit configuration measured; "
-        "sparse PPO with the same settings and seed: 0.08"
+        "observations, evaluated with the deterministic policy: eval success on 5 fresh seeds "
+        "after 3M env steps from scratch 0.80, 0.70 and 0.84 over training seeds 0, 1, 2 "
+        "(mean 0.78; sampled actions 0.32, 0.72, 0.78); campaign runs 13, 15 and 16 "
+        "(docs/benchmarks.md), the one Adroit configuration measured; sparse PPO with the same "
+        "settings and seeds: 0.08, 0.64, 0.81"
     ),
 )
-"""AdroitHandDoorSparse's reward default: the configuration of campaign run 13."""
+"""AdroitHandDoorSparse's reward default: the configuration of campaign runs 13, 15 and 16."""
 
 _FETCH_NOTE = (
     "Episodes last 50 steps; success is judged at the final step only. The reward is "

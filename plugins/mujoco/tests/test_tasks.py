@@ -48,7 +48,7 @@ def test_training_defaults(domain: MujocoDomain) -> None:
         if task.id.startswith("adroit"):
             assert (t.algo, t.policy) == ("PPO", "MlpPolicy")
             assert "replay_buffer_class" not in t.hyperparams
-            # the door's defaults are campaign run 13's configuration
+            # the door's defaults are campaign runs 13, 15 and 16's configuration
             measured = task.id == "adroit-door"
             assert (t.normalize_obs, t.deterministic_eval) == (measured, measured)
             assert t.total_steps == (3_000_000 if measured else 2_000_000)
@@ -57,7 +57,7 @@ def test_training_defaults(domain: MujocoDomain) -> None:
                 assert (r.binning, r.coef) == ("staged", 0.1)
                 assert r.binning_params == {"staged": {"done_threshold": 0.8}}
                 assert r.bonus_params == {"inverse-sqrt": {"scope": "global"}}
-                assert "run 13" in r.note and "0.80" in r.note and "seed 0 only" in r.note
+                assert "runs 13, 15 and 16" in r.note and "0.80, 0.70 and 0.84" in r.note
             else:
                 assert t.reward == type(t.reward)()
         else:
