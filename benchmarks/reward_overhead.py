@@ -355,6 +355,20 @@ def build_venv(suite: Suite, spec: Any, coef: float, clock: Clock | None = None)
     return wrapped, progress_fn
 
 
+def _proc_stat(pid: int | str) -> list[str]:
+    """The fields of ``/proc/PID/stat`` after the process name: state, ppid, ...
+
+    utime and stime (in clock ticks) are fields 11 and 12.
+    """
+    with open(f"/proc/{pid}/stat", encoding="ascii") as fh:
+        return fh.read().rsplit(")", 1)[1].split()
+
+
+def _ticks_cpu(fields: list[str]) -> float:
+    """CPU seconds (utime + stime) of a process's :func:`_proc_stat` fields."""
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def cpu_time() -> float:
     """CPU seconds of this process and of its children (the guarded program workers).
 
@@ -367,17 +381,16 @@ def cpu_time() -> float:
     total = time.process_time()
     done = resource.getrusage(resource.RUSAGE_CHILDREN)
     total += done.ru_utime + done.ru_stime
-    me, tick = str(os.getpid()), os.sysconf("SC_CLK_TCK")
+    me = str(os.getpid())
     for pid in os.listdir("/proc"):
         if not pid.isdigit():
             continue
         try:
-            with open(f"/proc/{pid}/stat", encoding="ascii") as fh:
-                fields = fh.read().rsplit(")", 1)[1].split()
+            fields = _proc_stat(pid)
         except (OSError, IndexError):
             continue
-        if fields[1] == me:  # fields after the name: state, ppid, ..., utime (11), stime (12)
-            total += (int(fields[11]) + int(fields[12])) / tick
+        if fields[1] == me:  # a child of this process
+            total += _ticks_cpu(fields)
     return total
 
 
@@ -452,13 +465,6 @@ def hot_path_us(
     return spent / iters * 1e6
 
 
-def _process_cpu(pid: int) -> float:
-    """CPU seconds of the live process ``pid`` (clock-tick resolution), from ``/proc``."""
-    with open(f"/proc/{pid}/stat", encoding="ascii") as fh:
-        fields = fh.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def request_cost(
     reply: str = "staged", calls: int = 300, rounds: int = 5, evict_mb: int = 32
 ) -> dict[str, list[float]]:
@@ -510,14 +516,14 @@ def request_cost(
             for way, (fn, pid) in ways.items():
                 for spaced in (False, True):
                     job = 0.0
-                    worker0 = _process_cpu(pid) if pid is not None else 0.0
+                    worker0 = _ticks_cpu(_proc_stat(pid)) if pid is not None else 0.0
                     for state in states:
                         if spaced:
                             evict.sum()
                         t0 = clock()
                         fn(state)
                         job += clock() - t0
-                    worker = _process_cpu(pid) - worker0 if pid is not None else 0.0
+                    worker = _ticks_cpu(_proc_stat(pid)) - worker0 if pid is not None else 0.0
                     label = f"{way}, {'spaced' if spaced else 'back to back'}"
                     out.setdefault(label, []).append((job + worker) / len(states) * 1e6)
     finally:
@@ -741,21 +747,27 @@ def short_name(config: str) -> str:
     return config.removeprefix("wrapper+").split(":")[0]
 
 
-def select_configs(suite: Suite, wanted: set[str]) -> Suite:
-    """``suite`` with plain and the configurations named in ``wanted`` only (all if empty).
-
-    A name is the configuration's :func:`short_name` (``guarded`` selects
-    ``wrapper+guarded:staged``). A name in :data:`KNOWN_CONFIGS` that this suite does
-    not have selects nothing here (``free`` is DoorKey's only); any other name is an error.
-    """
-    if not wanted:
-        return suite
+def check_config_names(wanted: set[str]) -> None:
+    """Refuse (``SystemExit``, one line) a ``--configs`` name not in :data:`KNOWN_CONFIGS`."""
     unknown = wanted - KNOWN_CONFIGS
     if unknown:
         raise SystemExit(
             f"--configs: no configuration {', '.join(sorted(unknown))}; "
             f"there are {', '.join(sorted(KNOWN_CONFIGS))}"
         )
+
+
+def select_configs(suite: Suite, wanted: set[str]) -> Suite:
+    """``suite`` with plain and the configurations named in ``wanted`` only (all if empty).
+
+    A name is the configuration's :func:`short_name` (``guarded`` selects
+    ``wrapper+guarded:staged``). A name in :data:`KNOWN_CONFIGS` that this suite does
+    not have selects nothing here (``free`` is DoorKey's only); any other name is an
+    error (:func:`check_config_names`).
+    """
+    if not wanted:
+        return suite
+    check_config_names(wanted)
     suite.configs = {
         name: spec
         for name, spec in suite.configs.items()
@@ -798,7 +810,7 @@ def main() -> None:
     )
     args = parser.parse_args()
     wanted = {c.strip() for c in args.configs.split(",") if c.strip()}
-    select_configs(Suite("", lambda: None, lambda e: e, {}, 0, ""), wanted)  # names, up front
+    check_config_names(wanted)  # before either suite is built
     torch.set_num_threads(1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", BonusCollapseWarning)  # random values collapse on purpose
